@@ -1,0 +1,246 @@
+"""One vehicle's CMPF controller: the law of :mod:`.law`, the observers of
+:mod:`.observer` and the path-variable dynamics of :mod:`.coordination`,
+composed into a single object fed measurements and asked for setpoints.
+
+The controller never reads a clock: every call carries ``t`` (seconds on the
+node's one clock). It runs unchanged in the in-process simulation, against a
+SITL vehicle over MAVLink, and on a companion computer.
+
+A step at time ``t``:
+
+1. integrate the path variable over the last step, ``gamma += gamma_dot dt`` (6);
+2. propagate the disturbance observer (15)-(16) with the command that was
+   applied over the last step;
+3. evaluate the path, the MPF error (5), the corrections (21), (23) and the
+   consensus (24), giving ``gamma_dot`` (6)-(7);
+4. evaluate the law (10) or (17) with the sliding term (11);
+5. apply the turning manoeuvre of Remark 4.1 while the law asks for a negative
+   forward speed, and saturate to the limits.
+
+Outputs are always finite and within :class:`~mpf_outer.config.Limits`; a
+non-finite input yields a stop setpoint (zero speed, zero rate) and is counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import coordination as coord
+from . import law
+from .config import ControllerConfig
+from .geometry import rotation
+from .observer import DisturbanceObserver
+from .paths import Path
+
+# A step longer than this is a gap (lost telemetry, a paused node): the
+# observer is re-initialised and gamma is advanced by at most this much time,
+# so nothing integrates over data we never saw (ours).
+MAX_STEP_S = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """What the controller asks of the inner loop, and why.
+
+    ``speed_ms`` and ``rates_rads`` are the applied (saturated) commands:
+    ``rates_rads`` is ``(r,)`` in 2D and ``(p, q, r)`` body FRD in 3D.
+    ``mode`` is ``"law"``, ``"turning"`` (Remark 4.1), ``"no_target"`` or
+    ``"invalid_input"`` (the last two command a stop).
+    """
+
+    t: float
+    speed_ms: float
+    rates_rads: tuple
+    mode: str
+    saturated: bool
+    law_speed_ms: float = 0.0
+    law_rates_rads: tuple = ()
+    e_body_m: tuple = ()
+    gamma: float = 0.0
+    gamma_dot: float = 0.0
+    v_r: float = 0.0
+    g_e: float = 0.0
+    g_w: float = 0.0
+    d_v_hat_ned_ms: tuple = ()
+    d_w_hat_rads: tuple = ()
+
+    @property
+    def yaw_rate_rads(self) -> float:
+        return self.rates_rads[-1]
+
+
+@dataclass(frozen=True, slots=True)
+class TargetInput:
+    """The target as the law sees it: pose and (estimated) velocities, NED, planar."""
+
+    pos_ned_m: np.ndarray
+    yaw_rad: float
+    vel_ned_ms: np.ndarray
+    yaw_rate_rads: float
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+class CmpfController:
+    """The CMPF outer loop of one vehicle (Theorems 1-3 of the paper)."""
+
+    def __init__(self, config: ControllerConfig, path: Path, gamma0: float = 0.0, vehicle_id=None):
+        if path.dim != config.dim:
+            raise ValueError(f"path is {path.dim}D but controller.dim = {config.dim}")
+        self.config = config
+        self.path = path
+        self.vehicle_id = vehicle_id
+        n = config.dim
+        self._eps = np.array(config.epsilon_m)
+        self._Kp = np.diag(config.kp)
+        self._Dpinv = law.delta_pinv(self._eps)
+        self._period = path.period if path.closed else None
+        self.neighbours = coord.NeighbourTable(timeout_s=config.neighbour_timeout_s)
+        self.observer = (
+            DisturbanceObserver(n, np.diag(config.k1), np.diag(config.k2), config.k_w1, config.k_w2)
+            if config.observer
+            else None
+        )
+        self.gamma = float(gamma0)
+        self.invalid_inputs = 0
+        self.steps = 0
+        self._reset_dynamics()
+
+    # -- inputs --------------------------------------------------------------
+    def receive_neighbour(self, neighbour_id, gamma: float, gamma_rate: float, t_stamp: float) -> bool:
+        """A neighbour's path variable (and its rate) stamped at ``t_stamp``."""
+        return self.neighbours.receive(neighbour_id, gamma, gamma_rate, t_stamp)
+
+    def reset(self) -> None:
+        """Forget integrator state (after a mode change or a restart); keep gamma and neighbours."""
+        self._reset_dynamics()
+
+    def _reset_dynamics(self) -> None:
+        self._t_prev = None
+        self._gamma_dot = 0.0
+        self._applied_speed = 0.0
+        self._applied_rates = np.zeros(1 if self.config.dim == 2 else 3)
+        self._turning = False
+        self._turn_dir = 1.0
+        if self.observer is not None:
+            self.observer.reset()
+
+    # -- the step ------------------------------------------------------------
+    def step(self, t: float, pos_ned_m, R, target: TargetInput | None) -> Setpoint:
+        """One control step at time ``t`` for the vehicle pose ``(pos_ned_m, R)``."""
+        cfg = self.config
+        n = cfg.dim
+        pos = np.asarray(pos_ned_m, dtype=float)
+        R = np.asarray(R, dtype=float)
+        if not (math.isfinite(t) and pos.shape == (n,) and R.shape == (n, n)
+                and np.isfinite(pos).all() and np.isfinite(R).all()):
+            self.invalid_inputs += 1
+            return self._stop(t, "invalid_input")
+        if target is None:
+            self._t_prev = None  # the next valid step starts afresh
+            return self._stop(t, "no_target")
+        p_t, R_t, v_t, w_t = self._lift_target(target)
+        if p_t is None:
+            self.invalid_inputs += 1
+            return self._stop(t, "invalid_input")
+
+        # 1-2. integrate gamma (6) and the observers (15)-(16) over the last step.
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        if dt < 0.0:
+            dt = 0.0
+        if self.observer is not None:
+            if dt > MAX_STEP_S or self._t_prev is None:
+                self.observer.reset()
+            self.observer.update(pos, R, self._applied_speed, self._applied_rates, dt)
+        self.gamma += self._gamma_dot * min(dt, MAX_STEP_S)
+        self._t_prev = t
+
+        # 3. path, MPF error (5), corrections (21), (23), consensus (24).
+        p_path, grad = self.path.evaluate(self.gamma)
+        e = law.mpf_error(pos, R, self._eps, law.desired_position(p_t, R_t, p_path))
+        _, g_e = coord.error_correction(e, R, R_t, grad, cfg.k_e, cfg.eta_sat_m)
+        g_w = coord.rotation_correction(p_path, grad, w_t)
+        v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
+        gamma_dot = cfg.vd_ms + v_r + g_e + g_w
+
+        # 4. the law (10) / (17) with the sliding term (11).
+        ff = law.feedforward(R, R_t, v_t, w_t, p_path, grad, gamma_dot)
+        w = law.sliding_term(e, cfg.rho_ms, cfg.eps_w_m)
+        d_hat = None
+        if self.observer is not None:
+            d_hat = law.total_disturbance(R, self._eps, self.observer.d_v_ned_ms, self.observer.d_w_rads)
+        u = law.control_law(self._Dpinv, self._Kp, e, ff, w, d_hat)
+        if not np.isfinite(u).all():
+            self.invalid_inputs += 1
+            return self._stop(t, "invalid_input")
+
+        # 5. turning manoeuvre (Remark 4.1) and saturation.
+        speed, rates, mode, saturated = self._limit(float(u[0]), u[1:], float(e[1]))
+        self._gamma_dot = gamma_dot
+        self._applied_speed = speed
+        self._applied_rates = rates
+        self.steps += 1
+        obs = self.observer
+        return Setpoint(
+            t=t, speed_ms=speed, rates_rads=tuple(rates.tolist()), mode=mode, saturated=saturated,
+            law_speed_ms=float(u[0]), law_rates_rads=tuple(u[1:].tolist()), e_body_m=tuple(e.tolist()),
+            gamma=self.gamma, gamma_dot=gamma_dot, v_r=v_r, g_e=g_e, g_w=g_w,
+            d_v_hat_ned_ms=tuple(obs.d_v_ned_ms.tolist()) if obs else (),
+            d_w_hat_rads=tuple(obs.d_w_rads.tolist()) if obs else (),
+        )
+
+    def _limit(self, v_law: float, rates_law: np.ndarray, e_y: float):
+        """Remark 4.1 with hysteresis, then saturation to the limits."""
+        lim = self.config.limits
+        eps2 = self.config.epsilon_m[1]
+        lateral = e_y - eps2  # < 0: the virtual point is to starboard
+        rule_dir = -1.0 if lateral > 0.0 else 1.0  # -sgn(lateral), sgn(0) = +1
+        if self._turning:
+            if v_law > lim.turn_exit_ms:
+                self._turning = False
+            elif rule_dir != self._turn_dir and abs(lateral) > lim.turn_flip_m:
+                self._turn_dir = rule_dir
+        elif v_law < 0.0:
+            self._turning = True
+            self._turn_dir = rule_dir
+        rmax = lim.rate_max_rads
+        rates = np.array([_clamp(float(r), -rmax, rmax) for r in rates_law])
+        if self._turning:
+            rates[-1] = self._turn_dir * lim.turn_rate_rads
+            return lim.turn_speed_ms, rates, "turning", True
+        speed = _clamp(v_law, lim.speed_min_ms, lim.speed_max_ms)
+        saturated = speed != v_law or bool(np.any(np.abs(rates_law) > rmax))
+        return speed, rates, "law", saturated
+
+    def _stop(self, t: float, mode: str) -> Setpoint:
+        n_rates = 1 if self.config.dim == 2 else 3
+        speed = _clamp(0.0, self.config.limits.speed_min_ms, self.config.limits.speed_max_ms)
+        self._applied_speed = speed
+        self._applied_rates = np.zeros(n_rates)
+        return Setpoint(t=t, speed_ms=speed, rates_rads=(0.0,) * n_rates, mode=mode, saturated=False,
+                        gamma=self.gamma)
+
+    def _lift_target(self, target: TargetInput):
+        """Target pose and velocities in the controller's dimension (a surface target only yaws)."""
+        p = np.asarray(target.pos_ned_m, dtype=float)
+        v = np.asarray(target.vel_ned_ms, dtype=float)
+        yaw, r = float(target.yaw_rad), float(target.yaw_rate_rads)
+        if not (np.isfinite(p).all() and np.isfinite(v).all() and math.isfinite(yaw) and math.isfinite(r)):
+            return None, None, None, None
+        n = self.config.dim
+        if n == 3:
+            if p.shape == (2,):
+                p = np.array([p[0], p[1], 0.0])
+            if v.shape == (2,):
+                v = np.array([v[0], v[1], 0.0])
+            w = np.array([0.0, 0.0, r])
+        else:
+            w = r
+        if p.shape != (n,) or v.shape != (n,):
+            return None, None, None, None
+        return p, rotation(yaw, n), v, w

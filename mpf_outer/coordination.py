@@ -1,0 +1,113 @@
+"""Path-variable dynamics and the cooperative layer, section 3.3 of the paper.
+
+    gamma_dot  = v_d + theta                                        (6)
+    theta      = v_r + g_e + g_w                                     (7)
+    eta_e      = -e^T R^T R_t grad p^t,   g_e = -k_e sat(eta_e)      (21)
+    g_w        = -grad p^T S(w_t) p / ||grad p||^2                   (23)
+    v_r        = -k_c sum_j (gamma - gamma_hat_j)                    (24)
+
+Neighbour path variables arrive as messages at about 1 Hz; between messages
+:class:`NeighbourTable` propagates each with the rate the neighbour reported
+(not only held) and forgets it after a timeout, so a silent neighbour stops
+pulling on the consensus instead of pulling towards a stale value.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geometry import skew
+
+
+def error_correction(e, R, R_t, path_grad_t, k_e: float, eta_sat_m: float) -> tuple[float, float]:
+    """Error-correction term (21): returns ``(eta_e, g_e)``.
+
+    ``eta_e = d/dgamma (e^T e / 2) = -e^T R^T R_t grad p^t`` and
+    ``g_e = -k_e sat(eta_e)`` with a symmetric saturation at ``eta_sat_m``
+    (our choice; the paper leaves the level open).
+    """
+    eta = -float(e @ (R.T @ (R_t @ path_grad_t)))
+    return eta, -k_e * min(max(eta, -eta_sat_m), eta_sat_m)
+
+
+def rotation_correction(path_pos_t, path_grad_t, target_rate_rads) -> float:
+    """Rotation-correction term (23), the least-squares solution of (22).
+
+    For the circle (28) of radius R this is exactly ``-w_t R``.
+    """
+    g2 = float(path_grad_t @ path_grad_t)
+    return -float(path_grad_t @ (skew(target_rate_rads) @ path_pos_t)) / g2
+
+
+def consensus(gamma: float, neighbour_gammas, k_c: float, period: float | None = None) -> float:
+    """Consensus term (24): ``v_r = -k_c sum_j (gamma - gamma_hat_j)``.
+
+    For closed paths each difference is wrapped into ``[-period/2, period/2)``
+    so two vehicles one lap apart are in agreement.
+    """
+    total = 0.0
+    for g_j in neighbour_gammas:
+        d = gamma - g_j
+        if period is not None:
+            d = (d + 0.5 * period) % period - 0.5 * period
+        total += d
+    return -k_c * total
+
+
+@dataclass
+class _Neighbour:
+    gamma: float
+    gamma_rate: float
+    t_stamp: float
+
+
+@dataclass
+class NeighbourTable:
+    """Estimates ``gamma_hat_j`` of the neighbours' path variables, as used by (24).
+
+    ``receive`` stores a message; ``estimates(t)`` returns the propagated
+    value ``gamma_j + gamma_dot_j (t - t_j)`` of every neighbour heard from
+    within ``timeout_s``. Messages older than the newest one already held for
+    that neighbour are dropped and counted.
+    """
+
+    timeout_s: float = 5.0
+    _table: dict = field(default_factory=dict)
+    stale_dropped: int = 0
+    invalid_dropped: int = 0
+
+    def receive(self, neighbour_id, gamma: float, gamma_rate: float, t_stamp: float) -> bool:
+        if not (math.isfinite(gamma) and math.isfinite(gamma_rate) and math.isfinite(t_stamp)):
+            self.invalid_dropped += 1
+            return False
+        held = self._table.get(neighbour_id)
+        if held is not None and t_stamp <= held.t_stamp:
+            self.stale_dropped += 1
+            return False
+        self._table[neighbour_id] = _Neighbour(gamma, gamma_rate, t_stamp)
+        return True
+
+    def estimates(self, t: float) -> dict:
+        """``{neighbour_id: gamma_hat_j(t)}`` for every neighbour that is not timed out."""
+        out = {}
+        for j, n in self._table.items():
+            age = t - n.t_stamp
+            if age <= self.timeout_s:
+                out[j] = n.gamma + n.gamma_rate * max(age, 0.0)
+        return out
+
+    def clear(self) -> None:
+        self._table.clear()
+
+
+def laplacian(n_vehicles: int, edges) -> np.ndarray:
+    """Graph Laplacian ``L = D - A`` of an undirected graph, as in (25)."""
+    A = np.zeros((n_vehicles, n_vehicles))
+    for i, j in edges:
+        if i == j:
+            continue
+        A[i, j] = A[j, i] = 1.0
+    return np.diag(A.sum(axis=1)) - A
