@@ -199,7 +199,7 @@ class CmpfController:
         lim = self.config.limits
         eps2 = self.config.epsilon_m[1]
         lateral = e_y - eps2  # < 0: the virtual point is to starboard
-        rule_dir = -1.0 if lateral > 0.0 else 1.0  # -sgn(lateral), sgn(0) = +1
+        rule_dir = -1.0 if lateral >= 0.0 else 1.0  # -sgn(lateral), sgn(0) = +1
         if self._turning:
             if v_law > lim.turn_exit_ms:
                 self._turning = False

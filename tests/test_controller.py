@@ -1,0 +1,208 @@
+"""The composed controller in closed loop with the ideal kinematics (1):
+closed-form steady states, the turning manoeuvre of Remark 4.1, limits, bad
+input, and the 3D law on a helix."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from mpf_outer.config import ControllerConfig, Limits
+from mpf_outer.controller import CmpfController, TargetInput
+from mpf_outer.design import steady_state_error
+from mpf_outer.geometry import rot2, rot3
+from mpf_outer.paths import Circle, Helix, Line
+
+from .kinematics import step2, step3
+
+STILL = TargetInput(np.zeros(2), 0.0, np.zeros(2), 0.0)
+WIDE = Limits(speed_max_ms=5.0, rate_max_rads=3.0, turn_speed_ms=1.0, turn_rate_rads=1.0)
+
+
+def run_2d(cfg, path, pos, yaw, T, dt=0.1, d_v=(0.0, 0.0), d_w=0.0, target=STILL, target_motion=None):
+    ctrl = CmpfController(cfg, path)
+    out = []
+    for k in range(int(T / dt)):
+        t = k * dt
+        tgt = target if target_motion is None else target_motion(t)
+        sp = ctrl.step(t, pos, rot2(yaw), tgt)
+        out.append((t, sp, pos.copy(), yaw))
+        pos, yaw = step2(pos, yaw, sp.speed_ms, sp.yaw_rate_rads, dt, d_v, d_w)
+    return ctrl, out
+
+
+@pytest.mark.parametrize("rho, observer", [(0.0, False), (0.2, False), (0.05, False), (0.2, True)])
+def test_steady_state_in_a_constant_current_matches_the_closed_form(rho, observer):
+    """Straight path, still target, current across the path: ||e|| settles where -Kp e - w + D = 0.
+
+    Nominal: ||d||/kp; sliding: ||d||/(kp + rho/eps_w) inside the ball; observer: 0.
+    """
+    d_v = np.array([0.0, 0.15])  # across a path that runs north
+    cfg = ControllerConfig(rho_ms=rho, observer=observer, limits=WIDE)
+    path = Line(start_m=(0.0, 0.0), heading_rad=0.0)
+    _, out = run_2d(cfg, path, np.array([0.0, -3.0]), 0.0, T=150.0, d_v=d_v)
+    e_final = np.array([np.linalg.norm(sp.e_body_m) for _, sp, _, _ in out[-100:]])
+    expected = 0.0 if observer else steady_state_error(0.15, rho, 0.5, 0.2)
+    assert e_final.mean() == pytest.approx(expected, abs=2e-3)
+    assert e_final.std() < 1e-3
+
+
+def test_observer_converges_to_the_constant_current():
+    d_v, d_w = np.array([0.2, -0.1]), 0.03
+    cfg = ControllerConfig(rho_ms=0.2, observer=True, limits=WIDE)
+    ctrl, out = run_2d(cfg, Circle(radius_m=25.0), np.array([30.0, 0.0]), math.pi / 2, T=120.0, d_v=d_v, d_w=d_w)
+    sp = out[-1][1]
+    assert np.allclose(sp.d_v_hat_ned_ms, d_v, atol=5e-3)
+    assert sp.d_w_hat_rads[0] == pytest.approx(d_w, abs=2e-3)
+
+
+def test_circle_around_a_moving_rotating_target_converges():
+    """Exact target velocities, no disturbance: the MPF error goes to zero (Theorem 1, D = 0)."""
+    w_t, v = 0.5 / 60, 0.5
+
+    def target(t):
+        yaw = w_t * t
+        # the paper's target: a 60 m circle at 0.5 m/s, clockwise (yaw increasing)
+        pos = 60 * np.array([math.sin(yaw), 1 - math.cos(yaw)])
+        return TargetInput(pos, yaw, v * np.array([math.cos(yaw), math.sin(yaw)]), w_t)
+
+    _, out = run_2d(ControllerConfig(), Circle(radius_m=25.0), np.array([-20.0, -20.0]), 0.0, T=300.0,
+                    target_motion=target)
+    errs = [np.linalg.norm(sp.e_body_m) for _, sp, _, _ in out]
+    assert errs[0] > 10 and max(errs[-500:]) < 0.02
+    # gamma runs at v_d + g_w + g_e = 1 - w_t R + g_e (no neighbours), with g_e -> 0
+    # (not exactly 0: the 10 Hz zero-order hold leaves millimetres of along-track lag)
+    sp = out[-1][1]
+    assert sp.gamma_dot == pytest.approx(1.0 - w_t * 25.0 + sp.g_e, abs=1e-12)
+    assert abs(sp.g_e) < 0.01
+    assert out[-1][1].g_w == pytest.approx(-w_t * 25.0)
+
+
+def _point_case(point_body):
+    """A controller whose virtual point sits at ``point_body`` (body frame) from the vehicle."""
+    cfg = ControllerConfig()
+    path = Line(start_m=(0.0, 0.0), heading_rad=0.0)   # gamma=0 -> the origin
+    pos = -np.asarray(point_body, dtype=float)          # heading north: body == NED
+    return CmpfController(cfg, path), pos
+
+
+@pytest.mark.parametrize("point, expected_sign", [((-10.0, 3.0), +1.0), ((-10.0, -3.0), -1.0), ((-10.0, 0.0), -1.0)])
+def test_turning_manoeuvre_turns_towards_the_point(point, expected_sign):
+    """Remark 4.1 in NED: a point behind and to starboard (+y) gives a clockwise (+) turn;
+    sgn(0) = +1, so a point dead astern gives -w_C (it still turns)."""
+    ctrl, pos = _point_case(point)
+    sp = ctrl.step(0.0, pos, rot2(0.0), STILL)
+    assert sp.law_speed_ms < 0.0
+    assert sp.mode == "turning"
+    assert sp.speed_ms == pytest.approx(1.7)
+    assert sp.yaw_rate_rads == pytest.approx(expected_sign * 1.0)
+
+
+def test_turning_manoeuvre_brings_the_point_ahead_and_has_hysteresis():
+    ctrl, pos = _point_case((-15.0, 2.0))
+    yaw, modes = 0.0, []
+    for k in range(600):
+        sp = ctrl.step(0.1 * k, pos, rot2(yaw), STILL)
+        modes.append(sp.mode)
+        pos, yaw = step2(pos, yaw, sp.speed_ms, sp.yaw_rate_rads, 0.1)
+    switches = sum(a != b for a, b in zip(modes, modes[1:]))
+    assert modes[0] == "turning" and modes[-1] == "law"
+    assert switches == 1                     # one clean exit, no chattering
+
+
+def test_hysteresis_holds_the_manoeuvre_until_the_exit_speed():
+    cfg = ControllerConfig(limits=Limits(turn_exit_ms=0.5))
+    ctrl = CmpfController(cfg, Line(start_m=(0.0, 0.0), heading_rad=0.0))
+    assert ctrl._limit(-0.1, np.array([0.0]), 0.0)[2] == "turning"
+    assert ctrl._limit(0.3, np.array([0.0]), 0.0)[2] == "turning"   # 0 < v < exit: stay
+    assert ctrl._limit(0.6, np.array([0.0]), 0.0)[2] == "law"
+    assert ctrl._limit(0.3, np.array([0.0]), 0.0)[2] == "law"       # re-enter only below 0
+
+
+finite = st.floats(-1e4, 1e4, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(px=finite, py=finite, yaw=st.floats(-10, 10), tx=finite, ty=finite, tyaw=st.floats(-10, 10),
+       vn=st.floats(-20, 20), ve=st.floats(-20, 20), r=st.floats(-2, 2), gamma=finite,
+       rho=st.sampled_from([0.0, 0.2, 5.0]), observer=st.booleans())
+def test_setpoints_are_finite_and_within_limits(px, py, yaw, tx, ty, tyaw, vn, ve, r, gamma, rho, observer):
+    cfg = ControllerConfig(rho_ms=rho, observer=observer)
+    ctrl = CmpfController(cfg, Circle(radius_m=25.0), gamma0=gamma)
+    lim = cfg.limits
+    tgt = TargetInput(np.array([tx, ty]), tyaw, np.array([vn, ve]), r)
+    for k in range(3):
+        sp = ctrl.step(0.1 * k, np.array([px, py]), rot2(yaw), tgt)
+        assert math.isfinite(sp.speed_ms) and all(math.isfinite(x) for x in sp.rates_rads)
+        assert lim.speed_min_ms <= sp.speed_ms <= lim.speed_max_ms
+        assert all(abs(x) <= lim.rate_max_rads for x in sp.rates_rads)
+
+
+@pytest.mark.parametrize("bad", ["pos", "R", "target", "t"])
+def test_non_finite_input_gives_a_stop_and_is_counted(bad):
+    ctrl = CmpfController(ControllerConfig(observer=True), Circle(radius_m=25.0))
+    pos, R, tgt, t = np.array([1.0, 2.0]), rot2(0.3), STILL, 0.0
+    if bad == "pos":
+        pos = np.array([np.nan, 0.0])
+    elif bad == "R":
+        R = np.full((2, 2), np.inf)
+    elif bad == "target":
+        tgt = TargetInput(np.zeros(2), float("nan"), np.zeros(2), 0.0)
+    else:
+        t = float("nan")
+    sp = ctrl.step(t, pos, R, tgt)
+    assert sp.mode == "invalid_input" and sp.speed_ms == 0.0 and sp.rates_rads == (0.0,)
+    assert ctrl.invalid_inputs == 1
+    # and the controller still works afterwards
+    assert ctrl.step(1.0, np.array([1.0, 2.0]), rot2(0.3), STILL).mode in ("law", "turning")
+
+
+def test_no_target_gives_a_stop():
+    ctrl = CmpfController(ControllerConfig(), Circle(radius_m=25.0))
+    sp = ctrl.step(0.0, np.zeros(2), rot2(0.0), None)
+    assert sp.mode == "no_target" and sp.speed_ms == 0.0
+
+
+def test_gap_resets_the_observer_instead_of_integrating_over_it():
+    cfg = ControllerConfig(rho_ms=0.2, observer=True, limits=WIDE)
+    ctrl, out = run_2d(cfg, Circle(radius_m=25.0), np.array([30.0, 0.0]), math.pi / 2, T=60.0, d_v=(0.2, 0.0))
+    assert np.linalg.norm(ctrl.observer.d_v_ned_ms) > 0.1
+    t_last, _, pos, yaw = out[-1]
+    sp = ctrl.step(t_last + 30.0, pos, rot2(yaw), STILL)   # 30 s without a step
+    assert np.allclose(sp.d_v_hat_ned_ms, 0.0)             # re-initialised at this pose
+    assert math.isfinite(sp.gamma) and sp.gamma - out[-1][1].gamma < 2.0   # gamma advanced <= 1 s
+
+
+def test_3d_law_converges_on_a_helix():
+    """n = 3: u = [v_f, p, q, r] from the 3x4 Delta; the nose point converges onto a helix."""
+    lim = Limits(speed_max_ms=3.0, rate_max_rads=1.0)
+    cfg = ControllerConfig(dim=3, epsilon_m=(1.0, 0.0, 0.0), kp=(0.3, 0.3, 0.3), limits=lim)
+    path = Helix(radius_m=20.0, climb_per_turn_m=10.0)
+    ctrl = CmpfController(cfg, path)
+    pos, R = np.array([-5.0, -10.0, 3.0]), rot3(0.0, 0.0, 0.5)
+    tgt = TargetInput(np.zeros(3), 0.0, np.zeros(3), 0.0)
+    errs = []
+    dt = 0.1
+    for k in range(int(200 / dt)):
+        sp = ctrl.step(k * dt, pos, R, tgt)
+        errs.append(np.linalg.norm(sp.e_body_m))
+        assert len(sp.rates_rads) == 3
+        pos, R = step3(pos, R, sp.speed_ms, sp.rates_rads, dt)
+    assert errs[0] > 10.0
+    assert max(errs[-300:]) < 0.05
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-9)
+    # The vehicle really descends with the helix (z grows with gamma).
+    assert pos[2] > 3.0 + 5.0
+
+
+def test_config_validation_names_the_field():
+    from mpf_outer.errors import ConfigError
+    with pytest.raises(ConfigError, match="controller.kp"):
+        ControllerConfig(kp=(0.2, -1.0))
+    with pytest.raises(ConfigError, match="limits.turn_speed_ms"):
+        Limits(turn_speed_ms=2.0, speed_max_ms=1.7)
+    with pytest.raises(ConfigError, match="controller.dim"):
+        ControllerConfig(dim=4)
+    with pytest.raises(ValueError, match="3D"):
+        CmpfController(ControllerConfig(), Helix(radius_m=5.0, climb_per_turn_m=1.0))

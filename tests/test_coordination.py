@@ -1,0 +1,109 @@
+"""Path-variable dynamics of section 3.3: (21), (23), (24)-(25) and the neighbour table."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mpf_outer import coordination as coord
+from mpf_outer.design import consensus_report
+from mpf_outer.geometry import rot2
+from mpf_outer.paths import Circle, Ellipse
+
+
+@pytest.mark.parametrize("radius, phase, w_t", [(25.0, 0.0, 0.5 / 60), (25.0, 2.1, -0.03), (10.0, -1.0, 0.2)])
+def test_rotation_correction_on_a_circle_is_minus_omega_r(radius, phase, w_t):
+    path = Circle(radius_m=radius, phase_rad=phase)
+    for gamma in np.linspace(0, 2 * math.pi * radius, 7):
+        p, g = path.evaluate(gamma)
+        assert coord.rotation_correction(p, g, w_t) == pytest.approx(-w_t * radius, rel=1e-12)
+
+
+def test_rotation_correction_paper_value():
+    """Section 4.2.1: 'fixed to a small value (~0.18 m/s)' for R = 25 m, target 0.5 m/s on 60 m."""
+    p, g = Circle(radius_m=25.0).evaluate(3.0)
+    assert abs(coord.rotation_correction(p, g, 0.5 / 60)) == pytest.approx(0.208, abs=0.001)
+
+
+def test_rotation_correction_is_the_least_squares_solution_22():
+    path = Ellipse(semi_major_m=40.0, semi_minor_m=15.0)
+    w_t = 0.05
+    S = np.array([[0.0, -w_t], [w_t, 0.0]])
+    for gamma in np.linspace(0, path.period, 11):
+        p, g = path.evaluate(gamma)
+        g_w = coord.rotation_correction(p, g, w_t)
+        best = np.linalg.norm(g * g_w + S @ p)
+        for delta in (-1e-3, 1e-3):
+            assert np.linalg.norm(g * (g_w + delta) + S @ p) > best
+
+
+def test_error_correction_is_the_gradient_of_v_and_saturates():
+    path = Circle(radius_m=25.0)
+    R, R_t = rot2(0.3), rot2(-0.2)
+    p_t = np.array([1.0, 2.0])
+    eps = np.array([1.0, 0.0])
+    pos = np.array([30.0, 5.0])
+
+    def V(gamma):
+        p, _ = path.evaluate(gamma)
+        e = R.T @ (pos - p_t - R_t @ p) + eps
+        return 0.5 * e @ e
+
+    gamma = 0.4
+    p, g = path.evaluate(gamma)
+    e = R.T @ (pos - p_t - R_t @ p) + eps
+    eta, g_e = coord.error_correction(e, R, R_t, g, k_e=2.0, eta_sat_m=1e6)
+    h = 1e-6
+    assert eta == pytest.approx((V(gamma + h) - V(gamma - h)) / (2 * h), rel=1e-6)
+    assert g_e == pytest.approx(-2.0 * eta)
+    _, g_sat = coord.error_correction(e, R, R_t, g, k_e=2.0, eta_sat_m=0.5)
+    assert abs(g_sat) == pytest.approx(1.0) and math.copysign(1, g_sat) == math.copysign(1, g_e)
+
+
+def test_consensus_wraps_closed_paths():
+    period = 2 * math.pi * 25
+    # One lap apart is agreement; just behind the seam is a small difference.
+    assert coord.consensus(period + 1.0, [1.0], k_c=0.1, period=period) == pytest.approx(0.0, abs=1e-12)
+    assert coord.consensus(0.5, [period - 0.5], k_c=0.1, period=period) == pytest.approx(-0.1 * 1.0)
+    assert coord.consensus(0.5, [period - 0.5], k_c=0.1, period=None) == pytest.approx(-0.1 * (1.0 - period))
+
+
+@pytest.mark.parametrize("edges, n", [([(0, 1), (1, 2), (0, 2)], 3), ([(0, 1), (1, 2), (2, 3), (3, 4), (4, 0)], 5),
+                                      ([(0, 1), (1, 2), (2, 3)], 4)])
+def test_consensus_25_converges_at_k_c_lambda_2(edges, n):
+    """gamma_dot = v_d 1 - k_c L gamma: the disagreement decays as exp(-k_c lambda_2 t)."""
+    k_c, v_d, dt = 0.1, 1.0, 0.01
+    L = coord.laplacian(n, edges)
+    rate = consensus_report(L, k_c, 1.0).rate_per_s
+    nbrs = {i: [j for a, b in edges for j in ((b,) if a == i else (a,) if b == i else ())] for i in range(n)}
+    rng = np.random.default_rng(5)
+    gamma = rng.normal(0, 5, n)
+    d0 = np.linalg.norm(gamma - gamma.mean())
+    T = 30.0
+    for _ in range(int(T / dt)):
+        rates = [v_d + coord.consensus(gamma[i], [gamma[j] for j in nbrs[i]], k_c) for i in range(n)]
+        gamma = gamma + dt * np.array(rates)
+    d1 = np.linalg.norm(gamma - gamma.mean())
+    measured = -math.log(d1 / d0) / T
+    # The slowest mode dominates: the rate is at least k_c lambda_2, and close to it.
+    assert measured >= rate * 0.98
+    assert measured <= rate * 1.6
+    assert np.mean(np.diff(np.sort(gamma))) < 0.1 * d0
+
+
+def test_neighbour_table_propagates_and_times_out():
+    nt = coord.NeighbourTable(timeout_s=5.0)
+    assert nt.receive(2, gamma=10.0, gamma_rate=1.2, t_stamp=100.0)
+    assert nt.estimates(100.5)[2] == pytest.approx(10.6)      # propagated, not held
+    assert nt.estimates(104.9)[2] == pytest.approx(10.0 + 1.2 * 4.9)
+    assert 2 not in nt.estimates(105.1)                         # dropped after the timeout
+    assert not nt.receive(2, gamma=9.0, gamma_rate=1.0, t_stamp=99.0)   # older than held: stale
+    assert nt.stale_dropped == 1
+    assert not nt.receive(3, gamma=float("nan"), gamma_rate=1.0, t_stamp=101.0)
+    assert nt.invalid_dropped == 1 and 3 not in nt.estimates(101.0)
+
+
+def test_laplacian_properties():
+    L = coord.laplacian(4, [(0, 1), (1, 2), (2, 3)])
+    assert np.allclose(L.sum(axis=1), 0.0) and np.allclose(L, L.T)
+    assert np.allclose(np.diag(L), [1, 2, 2, 1])
