@@ -89,7 +89,8 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 class CmpfController:
     """The CMPF outer loop of one vehicle (Theorems 1-3 of the paper)."""
 
-    def __init__(self, config: ControllerConfig, path: Path, gamma0: float = 0.0, vehicle_id=None):
+    def __init__(self, config: ControllerConfig, path: Path, gamma0: float = 0.0, vehicle_id=None,
+                 *, generic: bool = False):
         if path.dim != config.dim:
             raise ValueError(f"path is {path.dim}D but controller.dim = {config.dim}")
         self.config = config
@@ -102,11 +103,15 @@ class CmpfController:
         self._period = path.period if path.closed else None
         self.neighbours = coord.NeighbourTable(timeout_s=config.neighbour_timeout_s)
         self.observer = (
-            DisturbanceObserver(n, np.diag(config.k1), np.diag(config.k2), config.k_w1, config.k_w2)
+            DisturbanceObserver(n, config.k1, config.k2, config.k_w1, config.k_w2)
             if config.observer
             else None
         )
         self.gamma = float(gamma0)
+        # The planar law runs on floats (about 5x faster than small numpy
+        # arrays); ``generic=True`` runs the numpy form of :mod:`.law` instead,
+        # which is the reference the planar form is tested against.
+        self._planar = config.dim == 2 and not generic
         self.invalid_inputs = 0
         self.steps = 0
         self._reset_dynamics()
@@ -124,7 +129,7 @@ class CmpfController:
         self._t_prev = None
         self._gamma_dot = 0.0
         self._applied_speed = 0.0
-        self._applied_rates = np.zeros(1 if self.config.dim == 2 else 3)
+        self._applied_rates = (0.0,) * (1 if self.config.dim == 2 else 3)
         self._turning = False
         self._turn_dir = 1.0
         if self.observer is not None:
@@ -160,6 +165,9 @@ class CmpfController:
         self.gamma += self._gamma_dot * min(dt, MAX_STEP_S)
         self._t_prev = t
 
+        if self._planar:
+            return self._step_planar(t, pos, R, target)
+
         # 3. path, MPF error (5), corrections (21), (23), consensus (24).
         p_path, grad = self.path.evaluate(self.gamma)
         e = law.mpf_error(pos, R, self._eps, law.desired_position(p_t, R_t, p_path))
@@ -187,14 +195,78 @@ class CmpfController:
         self.steps += 1
         obs = self.observer
         return Setpoint(
-            t=t, speed_ms=speed, rates_rads=tuple(rates.tolist()), mode=mode, saturated=saturated,
+            t=t, speed_ms=speed, rates_rads=rates, mode=mode, saturated=saturated,
             law_speed_ms=float(u[0]), law_rates_rads=tuple(u[1:].tolist()), e_body_m=tuple(e.tolist()),
             gamma=self.gamma, gamma_dot=gamma_dot, v_r=v_r, g_e=g_e, g_w=g_w,
             d_v_hat_ned_ms=tuple(obs.d_v_ned_ms.tolist()) if obs else (),
             d_w_hat_rads=tuple(obs.d_w_rads.tolist()) if obs else (),
         )
 
-    def _limit(self, v_law: float, rates_law: np.ndarray, e_y: float):
+    def _step_planar(self, t: float, pos: np.ndarray, R: np.ndarray, target: TargetInput) -> Setpoint:
+        """Steps 3-5 for n = 2, the same equations as the generic path written out on floats."""
+        cfg = self.config
+        e1, e2 = cfg.epsilon_m
+        c, s = float(R[0, 0]), float(R[1, 0])              # R = [[c, -s], [s, c]]
+        ct, st = math.cos(target.yaw_rad), math.sin(target.yaw_rad)
+        w_t = float(target.yaw_rate_rads)
+        p_path, grad = self.path.evaluate(self.gamma)
+        ppx, ppy = float(p_path[0]), float(p_path[1])
+        gx, gy = float(grad[0]), float(grad[1])
+        # (3) p_d = p_t + R_t p^t and (5) e = R^T (p - p_d) + eps
+        dx = float(pos[0]) - float(target.pos_ned_m[0]) - (ct * ppx - st * ppy)
+        dy = float(pos[1]) - float(target.pos_ned_m[1]) - (st * ppx + ct * ppy)
+        ex = c * dx + s * dy + e1
+        ey = -s * dx + c * dy + e2
+        # (21) eta = -e^T R^T R_t grad, g_e = -k_e sat(eta)
+        Gx, Gy = ct * gx - st * gy, st * gx + ct * gy
+        eta = -(ex * (c * Gx + s * Gy) + ey * (-s * Gx + c * Gy))
+        g_e = -cfg.k_e * _clamp(eta, -cfg.eta_sat_m, cfg.eta_sat_m)
+        # (23) g_w = -grad^T S(w_t) p / |grad|^2
+        g_w = -w_t * (gy * ppx - gx * ppy) / (gx * gx + gy * gy)
+        # (24) consensus, then (6)-(7)
+        v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
+        gamma_dot = cfg.vd_ms + v_r + g_e + g_w
+        # feed-forward of (10): R^T (v_t + R_t (S(w_t) p^t + grad gamma_dot))
+        pvx, pvy = -w_t * ppy + gx * gamma_dot, w_t * ppx + gy * gamma_dot
+        fn = float(target.vel_ned_ms[0]) + ct * pvx - st * pvy
+        fe = float(target.vel_ned_ms[1]) + st * pvx + ct * pvy
+        ffx, ffy = c * fn + s * fe, -s * fn + c * fe
+        # (11) sliding term
+        if cfg.rho_ms > 0.0:
+            k = cfg.rho_ms / max(math.hypot(ex, ey), cfg.eps_w_m)
+            wx, wy = k * ex, k * ey
+        else:
+            wx = wy = 0.0
+        # (18) d_hat = R^T d_v_hat + s_eps d_w_hat
+        obs = self.observer
+        if obs is not None:
+            dvn, dve = obs.d_v
+            dw = obs.d_w[0]
+            dhx, dhy = c * dvn + s * dve - e2 * dw, -s * dvn + c * dve + e1 * dw
+        else:
+            dhx = dhy = 0.0
+        kpx, kpy = cfg.kp
+        vx = -kpx * ex + ffx - wx - dhx
+        vy = -kpy * ey + ffy - wy - dhy
+        # (10)/(17): u = Delta^-1 v with Delta = [[1, -e2], [0, e1]]
+        r_law = vy / e1
+        v_law = vx + e2 * r_law
+        if not (math.isfinite(v_law) and math.isfinite(r_law)):
+            self.invalid_inputs += 1
+            return self._stop(t, "invalid_input")
+        speed, rates, mode, saturated = self._limit(v_law, (r_law,), ey)
+        self._gamma_dot = gamma_dot
+        self._applied_speed = speed
+        self._applied_rates = rates
+        self.steps += 1
+        return Setpoint(
+            t=t, speed_ms=speed, rates_rads=rates, mode=mode, saturated=saturated,
+            law_speed_ms=v_law, law_rates_rads=(r_law,), e_body_m=(ex, ey),
+            gamma=self.gamma, gamma_dot=gamma_dot, v_r=v_r, g_e=g_e, g_w=g_w,
+            d_v_hat_ned_ms=(dvn, dve) if obs else (), d_w_hat_rads=(dw,) if obs else (),
+        )
+
+    def _limit(self, v_law: float, rates_law, e_y: float):
         """Remark 4.1 with hysteresis, then saturation to the limits."""
         lim = self.config.limits
         eps2 = self.config.epsilon_m[1]
@@ -209,19 +281,19 @@ class CmpfController:
             self._turning = True
             self._turn_dir = rule_dir
         rmax = lim.rate_max_rads
-        rates = np.array([_clamp(float(r), -rmax, rmax) for r in rates_law])
+        rates = [_clamp(float(r), -rmax, rmax) for r in rates_law]
         if self._turning:
             rates[-1] = self._turn_dir * lim.turn_rate_rads
-            return lim.turn_speed_ms, rates, "turning", True
+            return lim.turn_speed_ms, tuple(rates), "turning", True
         speed = _clamp(v_law, lim.speed_min_ms, lim.speed_max_ms)
-        saturated = speed != v_law or bool(np.any(np.abs(rates_law) > rmax))
-        return speed, rates, "law", saturated
+        saturated = speed != v_law or any(abs(float(r)) > rmax for r in rates_law)
+        return speed, tuple(rates), "law", saturated
 
     def _stop(self, t: float, mode: str) -> Setpoint:
         n_rates = 1 if self.config.dim == 2 else 3
         speed = _clamp(0.0, self.config.limits.speed_min_ms, self.config.limits.speed_max_ms)
         self._applied_speed = speed
-        self._applied_rates = np.zeros(n_rates)
+        self._applied_rates = (0.0,) * n_rates
         return Setpoint(t=t, speed_ms=speed, rates_rads=(0.0,) * n_rates, mode=mode, saturated=False,
                         gamma=self.gamma)
 

@@ -206,3 +206,30 @@ def test_config_validation_names_the_field():
         ControllerConfig(dim=4)
     with pytest.raises(ValueError, match="3D"):
         CmpfController(ControllerConfig(), Helix(radius_m=5.0, climb_per_turn_m=1.0))
+
+
+@pytest.mark.parametrize("rho, observer, eps", [(0.0, False, (1.0, 0.0)), (0.2, False, (1.0, 0.3)),
+                                                (0.2, True, (0.8, -0.2))])
+def test_planar_fast_path_equals_the_generic_law(rho, observer, eps):
+    """The float form of the planar step computes exactly the numpy form of (5)-(24)."""
+    rng = np.random.default_rng(21)
+    cfg = ControllerConfig(rho_ms=rho, observer=observer, epsilon_m=eps)
+    a = CmpfController(cfg, Circle(radius_m=25.0, phase_rad=1.0), gamma0=3.0)
+    b = CmpfController(cfg, Circle(radius_m=25.0, phase_rad=1.0), gamma0=3.0, generic=True)
+    pos, yaw = np.array([10.0, -20.0]), 0.4
+    for k in range(400):
+        t = 0.1 * k
+        if k % 10 == 0:
+            g_nb = 3.0 + t + rng.normal(0, 2)
+            for c in (a, b):
+                c.receive_neighbour(7, g_nb, 1.0, t)
+        tgt = TargetInput(rng.normal(0, 1, 2) + [t * 0.5, 0], 0.01 * t, np.array([0.5, 0.02]), 0.01)
+        sa, sb = a.step(t, pos, rot2(yaw), tgt), b.step(t, pos, rot2(yaw), tgt)
+        for f in ("speed_ms", "rates_rads", "law_speed_ms", "law_rates_rads", "e_body_m", "gamma",
+                  "gamma_dot", "v_r", "g_e", "g_w", "d_v_hat_ned_ms", "d_w_hat_rads", "mode"):
+            va, vb = getattr(sa, f), getattr(sb, f)
+            if isinstance(va, str):
+                assert va == vb
+            else:
+                assert np.allclose(va, vb, rtol=1e-9, atol=1e-9), f
+        pos, yaw = step2(pos, yaw, sa.speed_ms, sa.yaw_rate_rads, 0.1, (0.1, 0.05), 0.01)
