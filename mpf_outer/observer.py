@@ -9,12 +9,12 @@ and (16), is the same second-order linear system in x = [y_hat, d_hat]:
     x_dot = A x + b,   A = [[-k1, 1], [-k2, 0]],   b = [f + k1 y, k2 y]
 
 with y the measured coordinate and f the known rate (R v, or r). Between two
-control instants it is integrated *exactly*, holding b over the step
-(zero-order hold): x+ = Phi x + Gamma b, [[Phi, Gamma], [0, I]] =
-expm([[A, I], [0, 0]] dt) (Van Loan). The held input uses the midpoint of the
-two pose measurements that bound the step and the command applied over it,
-which makes the scheme second-order accurate in dt and stable for any dt and
-any k1, k2 > 0 (|eig Phi| = |exp(eig(A) dt)| < 1).
+control instants it is integrated *exactly* for a measurement that moves linearly between the two
+pose samples bounding the step (first-order hold) and the command applied over
+it held (see :class:`SecondOrderAxis`). The scheme has no bias for a vehicle at
+constant velocity and is stable for any dt and any k1, k2 > 0
+(|eig Phi| = |exp(eig(A) dt)| < 1). The rate R v uses the heading midway
+through the step (the chord of the arc the vehicle drove).
 
 The observer starts at the first measured pose with zero disturbance, not at
 the origin, so it does not begin with a huge innovation.
@@ -42,7 +42,15 @@ from .geometry import so3_exp, wrap_pi
 
 
 class SecondOrderAxis:
-    """Exact ZOH discretisation of one axis, x = [y_hat, d_hat], cached per dt."""
+    """Exact discretisation of one axis, x = [y_hat, d_hat], cached per dt.
+
+    The measurement y is taken as moving linearly between the two samples
+    that bound the step (first-order hold) and the known rate f as held, so a
+    vehicle moving at constant velocity is followed with no discretisation
+    bias at all: with u(tau) = u0 + (u1 - u0) tau/dt,
+    x(dt) = Phi x0 + Gamma u0 + Lambda (u1 - u0)/dt, where Phi, Gamma, Lambda
+    are blocks of expm([[A, I, 0], [0, 0, I], [0, 0, 0]] dt).
+    """
 
     def __init__(self, k1: float, k2: float):
         if not (k1 > 0.0 and k2 > 0.0):
@@ -54,20 +62,25 @@ class SecondOrderAxis:
     def _matrices(self, dt: float):
         # t - t_prev jitters in the last bits; recompute only for a really new dt.
         if self._dt is None or abs(dt - self._dt) > 1e-9 * max(dt, 1e-3):
-            M = np.zeros((4, 4))
+            M = np.zeros((6, 6))
             M[:2, :2] = [[-self.k1, 1.0], [-self.k2, 0.0]]
-            M[:2, 2:] = np.eye(2)
+            M[:2, 2:4] = np.eye(2)
+            M[2:4, 4:6] = np.eye(2)
             E = expm(M * dt)
-            self._m = tuple(float(v) for v in (*E[:2, :2].ravel(), *E[:2, 2:].ravel()))
+            phi, gam, lam = E[:2, :2], E[:2, 2:4], E[:2, 4:6] / dt
+            self._m = (phi, gam, lam)
             self._dt = dt
         return self._m
 
-    def step(self, y_hat: float, d_hat: float, y_meas: float, rate: float, dt: float) -> tuple[float, float]:
-        p00, p01, p10, p11, g00, g01, g10, g11 = self._matrices(dt)
-        b0 = rate + self.k1 * y_meas
-        b1 = self.k2 * y_meas
-        return (p00 * y_hat + p01 * d_hat + g00 * b0 + g01 * b1,
-                p10 * y_hat + p11 * d_hat + g10 * b0 + g11 * b1)
+    def step(self, y_hat: float, d_hat: float, y0: float, y1: float, rate: float, dt: float) -> tuple[float, float]:
+        """Advance over dt with the measurement going from y0 to y1 and the known rate held."""
+        phi, gam, lam = self._matrices(dt)
+        u0 = (rate + self.k1 * y0, self.k2 * y0)
+        du = (self.k1 * (y1 - y0), self.k2 * (y1 - y0))
+        return (phi[0, 0] * y_hat + phi[0, 1] * d_hat + gam[0, 0] * u0[0] + gam[0, 1] * u0[1]
+                + lam[0, 0] * du[0] + lam[0, 1] * du[1],
+                phi[1, 0] * y_hat + phi[1, 1] * d_hat + gam[1, 0] * u0[0] + gam[1, 1] * u0[1]
+                + lam[1, 0] * du[0] + lam[1, 1] * du[1])
 
 
 def _vee(S: np.ndarray) -> np.ndarray:
@@ -138,22 +151,22 @@ class DisturbanceObserver:
         pos = [float(x) for x in pos_ned_m]
         last = self._last_pos
         if self.dim == 2:
-            yaw_prev = math.atan2(self._last_R[1][0], self._last_R[0][0])
-            yaw_now = math.atan2(R[1][0], R[0][0])
+            yaw_prev = math.atan2(float(self._last_R[1][0]), float(self._last_R[0][0]))
+            yaw_now = math.atan2(float(R[1][0]), float(R[0][0]))
             yaw_mid = yaw_prev + 0.5 * wrap_pi(yaw_now - yaw_prev)
             Rv = (math.cos(yaw_mid) * applied_speed_ms, math.sin(yaw_mid) * applied_speed_ms)
         else:
             Rv = tuple((0.5 * (np.asarray(R)[:, 0] + self._last_R[:, 0]) * applied_speed_ms).tolist())
-        # (15), axis by axis, with the midpoint measurement held over the step.
+        # (15), axis by axis, the measurement moving linearly over the step.
         for i, axis in enumerate(self._axes):
-            self.pos_hat[i], self.d_v[i] = axis.step(self.pos_hat[i], self.d_v[i],
-                                                     0.5 * (pos[i] + last[i]), Rv[i], dt)
+            self.pos_hat[i], self.d_v[i] = axis.step(self.pos_hat[i], self.d_v[i], last[i], pos[i], Rv[i], dt)
         if self.dim == 2:
             rate = applied_rates_rads[0] if hasattr(applied_rates_rads, "__len__") else applied_rates_rads
-            # (16) with the innovation wrapped: re-base the measurement next to psi_hat.
-            psi = self.yaw_hat + wrap_pi(yaw_mid - self.yaw_hat)
-            yaw_hat, d_w = self._yaw_axis.step(self.yaw_hat, self.d_w[0], psi, float(rate), dt)
-            self.yaw_hat, self.d_w = wrap_pi(yaw_hat), [d_w]
+            # (16) with the innovation wrapped: re-base the measurements next to psi_hat.
+            psi0 = self.yaw_hat + wrap_pi(yaw_prev - self.yaw_hat)
+            psi1 = psi0 + wrap_pi(yaw_now - yaw_prev)
+            yaw_hat, d_w = self._yaw_axis.step(self.yaw_hat, self.d_w[0], psi0, psi1, float(rate), dt)
+            self.yaw_hat, self.d_w = wrap_pi(float(yaw_hat)), [float(d_w)]
         else:
             self._update_attitude(np.asarray(R, dtype=float), np.asarray(applied_rates_rads, dtype=float), dt)
         self._last_pos = pos

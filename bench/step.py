@@ -1,0 +1,95 @@
+"""Cost of one control step, and the in-process simulation's speed.
+
+    python3 bench/step.py [--repeat N]
+
+Prints microseconds per controller step (2D and 3D, each law variant), the
+cost of the pieces around it (target estimate, vehicle model), and simulated
+seconds per wall second for the 3-vehicle paper scenarios. Figures depend on
+the machine; the ratios between them do not much.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from fleet.scenario import load_scenario
+from fleet.sim import simulate
+from mpf_outer.config import ControllerConfig, Limits
+from mpf_outer.controller import CmpfController, TargetInput
+from mpf_outer.estimator import TargetEstimator
+from mpf_outer.geometry import rot2, rot3
+from mpf_outer.paths import Circle, Helix
+from sitl import model as vm
+
+
+def per_call_us(fn, n: int, repeat: int) -> float:
+    """Best-of-``repeat`` mean cost of ``fn(k)`` over ``n`` calls, in microseconds."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for k in range(n):
+            fn(k)
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best * 1e6
+
+
+def controller_step_us(dim: int, variant: str, repeat: int) -> float:
+    rho, obs = {"nominal": (0.0, False), "sliding": (0.2, False), "observer": (0.2, True)}[variant]
+    if dim == 2:
+        cfg = ControllerConfig(rho_ms=rho, observer=obs)
+        ctrl = CmpfController(cfg, Circle(radius_m=25.0))
+        pos, R = np.array([20.0, 5.0]), rot2(0.3)
+        tgt = TargetInput(np.array([1.0, 2.0]), 0.2, np.array([0.5, 0.01]), 0.0083)
+    else:
+        cfg = ControllerConfig(dim=3, epsilon_m=(1.0, 0.0, 0.0), rho_ms=rho, observer=obs,
+                               limits=Limits(speed_max_ms=2.0))
+        ctrl = CmpfController(cfg, Helix(radius_m=20.0, climb_per_turn_m=5.0))
+        pos, R = np.array([20.0, 5.0, 2.0]), rot3(0.05, 0.1, 0.3)
+        tgt = TargetInput(np.array([1.0, 2.0]), 0.2, np.array([0.5, 0.01]), 0.0083)
+    for j in range(3):
+        ctrl.receive_neighbour(j, 0.0, 1.0, 0.0)
+    return per_call_us(lambda k: ctrl.step(0.1 * k, pos, R, tgt), 5000, repeat)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=900.0)
+    args = ap.parse_args()
+
+    print("control step per vehicle (best of %d, microseconds)" % args.repeat)
+    print(f"  {'law':10s} {'2D':>8s} {'3D':>8s}")
+    for variant in ("nominal", "sliding", "observer"):
+        print(f"  {variant:10s} {controller_step_us(2, variant, args.repeat):8.1f} "
+              f"{controller_step_us(3, variant, args.repeat):8.1f}")
+
+    est = TargetEstimator()
+    rng = np.random.default_rng(0)
+    for k in range(30):
+        est.update(float(k), np.array([0.5 * k, 0.0]) + rng.normal(0, 1, 2), 0.0)
+    t_est = per_call_us(lambda k: est.estimate(30.0 + 1e-4 * k), 5000, args.repeat)
+    cfg = vm.VehicleConfig()
+    st = vm.VehicleState.start(2, np.zeros(2), 0.0)
+    cur = np.array([0.1, 0.2])
+    t_model = per_call_us(lambda k: vm.step(st, cfg, 1.0, 0.1, 0.1, current_ned_ms=cur), 5000, args.repeat)
+    print(f"  target estimate (prediction to the control instant): {t_est:.1f} us")
+    print(f"  vehicle model, one 0.1 s step:                       {t_model:.1f} us")
+
+    print(f"\nin-process simulation, {args.duration:.0f} s simulated (best of 3)")
+    for name in ("paper-exp1", "paper-dob3"):
+        sc = load_scenario(name).with_overrides(duration_s=args.duration)
+        walls = []
+        for _ in range(3):
+            walls.append(simulate(sc).wall_s)
+        w = min(walls)
+        steps = len(sc.vehicles) * sc.duration_s * sc.control_rate_hz
+        print(f"  {name:11s} {len(sc.vehicles)} vehicles: {w:6.2f} s wall, {sc.duration_s / w:6.0f}x real time, "
+              f"{w / steps * 1e6:5.1f} us per vehicle-step all in (spread {statistics.pstdev(walls):.2f} s)")
+
+
+if __name__ == "__main__":
+    main()
