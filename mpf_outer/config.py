@@ -31,6 +31,7 @@ turn_flip_m        1.0                   ours: the turn direction reverses only 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field, fields
 
 from .errors import ConfigError
@@ -182,7 +183,13 @@ def from_mapping(cls, spec, *, where: str, nested: dict | None = None):
         kwargs[key] = value
     try:
         return cls(**kwargs)
-    except ConfigError:
+    except ConfigError as exc:
+        # A component names its fields under its own prefix ("link.loss: ...");
+        # re-anchor that at where this table sits in the file.
+        msg = str(exc)
+        m = re.match(r"^[A-Za-z_]+\.(\S+?: .*)$", msg, re.S)
+        if m and not msg.startswith(where):
+            raise type(exc)(f"{where}.{m.group(1)}") from None
         raise
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: {exc}") from None
