@@ -1,0 +1,612 @@
+"""Planar target estimator: the target's pose and velocities from ~1 Hz pose fixes.
+
+The laws (10) and (17) use the target pose {p_t, R_t} and estimates of its
+velocities v_hat_t, w_hat_t (Remark 3.3: the estimation errors act as extra
+disturbances). The paper's target sends its pose at up to 1 Hz (section 4.1)
+and gives no estimator; this one is ours.
+
+State (local NED, yaw clockwise seen from above, SI units)::
+
+    x = [p_n, p_e, psi, v_n, v_e, r]      position, yaw, NED velocity, yaw rate
+
+The velocity is a free NED vector, so the course may differ from the heading
+(a crab angle under current or sideslip); the heading is observed only by the
+heading fixes and propagated by the yaw rate.
+
+Motion models, continuous time, driven by white noise w_a (NED acceleration,
+PSD ``accel_psd`` per axis) and w_r (yaw acceleration, PSD ``yaw_accel_psd``):
+
+    "ct"  coordinated turn: the velocity rotates at the yaw rate (constant crab)
+          p_dot = v,  psi_dot = r,  v_dot = r S v + w_a,  r_dot = w_r,  S = [[0, -1], [1, 0]]
+    "cv"  constant velocity, constant yaw rate
+          p_dot = v,  psi_dot = r,  v_dot = w_a,          r_dot = w_r
+
+Both mean flows have closed forms (with th = r dt, a = sin(th)/r, b = (1 - cos th)/r)::
+
+    ct:  v(dt) = Rot(th) v,   p(dt) = p + [[a, -b], [b, a]] v,   psi(dt) = psi + th
+    cv:  v(dt) = v,           p(dt) = p + v dt,                  psi(dt) = psi + th
+
+so the EKF's prediction ``predict_x`` is exact for the mean and ``F`` is the exact
+Jacobian of that flow. The process noise is discretised for the actual step
+(Van Loan):  Q = int_0^dt e^{A s} G Qc G^T e^{A^T s} ds  from
+expm([[-A, G Qc G^T], [0, A^T]] dt), with A the continuous Jacobian at the start
+of the step (exact for "cv", where it equals the textbook q [[dt^3/3, dt^2/2],
+[dt^2/2, dt]] blocks; for "ct" exact for the linearisation, the error is
+O(r dt) of a small term).
+
+``"imm"`` (the default) runs filterpy's IMMEstimator over two CT filters, a quiet
+one with ``accel_psd``/``yaw_accel_psd`` and a manoeuvre one with
+``imm_accel_psd``/``imm_yaw_accel_psd``, switching as a two-state Markov chain
+with mean sojourn times ``imm_quiet_s``/``imm_manoeuvre_s`` (the transition
+matrix is computed for the actual step, M = expm(Lambda dt)). filterpy's
+weighted sums know nothing of angles, so the models' yaws are unwrapped around
+the first model's before every mixing and wrapped after. Between fixes the
+output is sum_j mu_j f_j(x_j, t - t_fix) with the posterior mode probabilities.
+
+Fix handling (:meth:`TargetEstimator.update`):
+
+- non-finite or malformed input (NaN/inf/None, wrong shape, a position more
+  than 10 000 km from the origin, a NaN heading): dropped,
+  ``stats.fixes_invalid``; never raises, never touches the filter;
+- not newer than the newest fix already handled (out of order, duplicate):
+  dropped, ``stats.fixes_stale``;
+- innovation outside the chi-square gate (Mahalanobis distance at the
+  probability of a +-``gate_sigma`` 1-D interval, for the fix's 2 or 3 dof;
+  with the IMM a fix is accepted if any one model's prediction passes, so a
+  manoeuvre's first fixes reach the manoeuvre model):
+  dropped, ``stats.fixes_rejected``; the filter is left exactly as it was.
+  After ``max_consecutive_rejects`` rejections in a row the target is taken to
+  really be elsewhere: the filter re-initialises from the last two rejected
+  fixes (``stats.resets``), so the estimate is valid again at once;
+- otherwise predict to ``t_fix`` and update (Joseph form), ``stats.fixes_applied``.
+
+Every call lands in exactly one counter (a re-initialising fix counts as applied).
+
+Initialisation: position and heading from the first fix, velocity 0 with
+sigma ``init_speed_sigma_ms`` and yaw rate 0 with sigma ``init_yaw_rate_sigma_rads``;
+the second fix then sets the velocity (with that vague prior the Kalman update
+is the two-point finite difference). :meth:`TargetEstimator.estimate` returns None
+until two fixes have been applied (velocity unobservable from one). A fix
+without heading leaves the heading to the yaw-rate prediction (sigma pi if no
+heading has been seen yet).
+
+Gaps: the estimate is None once no fix has been accepted for ``timeout_s``.
+When fixes resume within ``reinit_gap_s`` the filter continues: it predicts
+across the gap (the covariance grows by Q of the whole gap, widening the gate)
+and updates, so the velocity learnt before the gap is kept; if the target did
+something the model did not expect, the gate and the consecutive-rejection
+re-initialisation recover. After a gap longer than ``reinit_gap_s`` the old
+track says too little and the filter restarts from the new fix.
+
+:meth:`TargetEstimator.estimate` is the closed-form mean prediction above from
+the last update to ``t`` (also slightly backwards), in plain floats: a few
+microseconds, no covariance, no mutation.
+
+Defaults (ours, the paper gives none), tuned on the paper's target (60 m
+circle clockwise at 0.5 m/s, 1 Hz fixes, 1 m / 1 degree noise) with
+``bench/estimator.py``; the reasons for the noise values are at the fields:
+
+=========================  ===============  ==============================================
+field                      default          why
+=========================  ===============  ==============================================
+pos_noise_m                1.0 m            the scenarios' fix noise (1-sigma per axis)
+heading_noise_rad          1 deg            the scenarios' fix noise (1-sigma)
+accel_psd                  1e-8 m^2/s^3     quiet model: a steady turn, predicted exactly
+yaw_accel_psd              1e-11 rad^2/s^3  quiet model, idem
+model                      "imm"            meets the paper figures like "ct" with the
+                                            quiet PSDs, and keeps tracking a manoeuvre
+                                            (bench: 0.04 vs 0.13 m/s, no re-inits)
+imm_accel_psd              1e-3 m^2/s^3     manoeuvre model: 0.14 m/s walk in 20 s
+imm_yaw_accel_psd          1e-5 rad^2/s^3   manoeuvre model: 0.014 rad/s walk in 20 s
+imm_quiet_s                10000 s          manoeuvres are a priori rare ...
+imm_manoeuvre_s            300 s            ... and left on the evidence
+timeout_s                  5.0 s            five missed 1 Hz fixes
+gate_sigma                 5.0              chi-square gate at the 5-sigma probability
+                                            (1 - 5.7e-7): a Gaussian fix is never
+                                            rejected in practice, a 50 m jump always is
+max_consecutive_rejects    3                three consistent "outliers" are a real jump
+reinit_gap_s               60.0 s           a minute of silence at 1 Hz
+init_speed_sigma_ms        3.0 m/s          a small vessel's speed range (prior of fix two)
+init_yaw_rate_sigma_rads   0.1 rad/s        6 deg/s, a hard turn of a small vessel
+=========================  ===============  ==============================================
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, fields
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, IMMEstimator
+from scipy.linalg import expm
+from scipy.stats import chi2
+
+from .errors import ConfigError
+from .geometry import wrap_pi
+
+__all__ = [
+    "EstimatorConfig",
+    "EstimatorStats",
+    "TargetEstimate",
+    "TargetEstimator",
+    "continuous_jacobian",
+    "discrete_process_noise",
+    "predict_mean",
+    "transition_jacobian",
+]
+
+DIM_X = 6
+IX_N, IX_E, IX_YAW, IX_VN, IX_VE, IX_R = range(DIM_X)
+MODELS = ("ct", "cv", "imm")
+
+# measurement matrices: position + heading, position only (z = H x)
+_H3 = np.eye(3, DIM_X)
+_H2 = np.eye(2, DIM_X)
+# a fix farther than this from the NED origin is corrupt, not a target (10 000 km)
+_POS_LIMIT_M = 1e7
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Noise, gating and validity of :class:`TargetEstimator` (defaults ours, see the module table)."""
+
+    pos_noise_m: float = 1.0  # fix position 1-sigma per axis (R)
+    heading_noise_rad: float = math.radians(1.0)  # fix heading 1-sigma (R)
+    # Continuous-time PSDs of the white NED acceleration (m^2/s^3, per axis) and
+    # yaw acceleration (rad^2/s^3) of the single model, or of the IMM's quiet
+    # model: a steady turn at constant speed, which CT predicts exactly, so the
+    # noise only keeps the filter alive (speed walk sqrt(q t) = 0.006 m/s per
+    # hour, yaw-rate walk 2e-4 rad/s per hour) and the fixes are averaged over
+    # minutes. This is what meets the paper-target figures; alone ("ct") it is
+    # too stiff for a manoeuvre, which the IMM's manoeuvre model then covers.
+    accel_psd: float = 1e-8
+    yaw_accel_psd: float = 1e-11
+    timeout_s: float = 5.0
+    gate_sigma: float = 5.0
+    max_consecutive_rejects: int = 3
+    model: str = "imm"
+    reinit_gap_s: float = 60.0
+    init_speed_sigma_ms: float = 3.0
+    init_yaw_rate_sigma_rads: float = 0.1
+    # IMM only. Manoeuvre model: velocity walk sqrt(q * 20 s) = 0.14 m/s and
+    # yaw-rate walk 0.014 rad/s over a 20 s manoeuvre (the bench's speed step
+    # and turn onset are of that size; 1e-2/1e-4 and 1e-4/1e-6 measured worse).
+    imm_accel_psd: float = 1e-3
+    imm_yaw_accel_psd: float = 1e-5
+    # Mean sojourn times: entering a manoeuvre is a priori rare (1e-4 per s)
+    # but a real one's innovations overturn that within a few fixes, while the
+    # rare switch keeps the noisy model from leaking into the quiet one on
+    # steady legs (3000 s -> 10000 s: circle position RMS 0.22 -> 0.20 m);
+    # leaving is decided by the evidence (mode back below 5 % within ~50 s).
+    imm_quiet_s: float = 10000.0
+    imm_manoeuvre_s: float = 300.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            name, value = f.name, getattr(self, f.name)
+            if name == "model":
+                if value not in MODELS:
+                    raise ConfigError(f"estimator.model: must be one of {MODELS}, got {value!r}")
+            elif name == "max_consecutive_rejects":
+                if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+                    raise ConfigError(f"estimator.max_consecutive_rejects: must be an integer >= 1, got {value!r}")
+            else:
+                try:
+                    v = float(value)
+                except (TypeError, ValueError):
+                    raise ConfigError(f"estimator.{name}: expected a number, got {value!r}") from None
+                if isinstance(value, bool) or not math.isfinite(v) or v <= 0.0:
+                    raise ConfigError(f"estimator.{name}: must be a finite number > 0, got {value!r}")
+                object.__setattr__(self, name, v)
+        object.__setattr__(self, "max_consecutive_rejects", int(self.max_consecutive_rejects))
+        if self.gate_sigma < 1.0:
+            raise ConfigError(f"estimator.gate_sigma: must be >= 1 (a tighter gate rejects good fixes), got {self.gate_sigma}")
+        if self.reinit_gap_s < self.timeout_s:
+            raise ConfigError(
+                f"estimator.reinit_gap_s: must be >= timeout_s ({self.timeout_s}), got {self.reinit_gap_s}"
+            )
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """The target at time ``t`` (NED, yaw wrapped to [-pi, pi)); ``age_s`` = t - last accepted fix."""
+
+    t: float
+    pos_ned_m: np.ndarray
+    yaw_rad: float
+    vel_ned_ms: np.ndarray
+    yaw_rate_rads: float
+    age_s: float
+
+
+@dataclass
+class EstimatorStats:
+    """What happened to the fixes; each ``update`` call increments exactly one ``fixes_*``."""
+
+    fixes_applied: int = 0
+    fixes_stale: int = 0
+    fixes_rejected: int = 0
+    fixes_invalid: int = 0
+    resets: int = 0  # re-initialisations after consecutive rejections or long gaps, and reset() calls
+
+
+# ---------------------------------------------------------------------------
+# pure model functions
+
+
+def _ct_coefficients(r: float, dt: float) -> tuple[float, float, float, float]:
+    """a = sin(r dt)/r, b = (1 - cos(r dt))/r and their derivatives da/dr, db/dr (series near r dt = 0)."""
+    th = r * dt
+    if abs(th) < 1e-3:
+        th2 = th * th
+        A = 1.0 - th2 / 6.0 + th2 * th2 / 120.0  # sin(th)/th
+        B = th * (0.5 - th2 / 24.0 + th2 * th2 / 720.0)  # (1 - cos th)/th
+        dA = th * (-1.0 / 3.0 + th2 / 30.0)  # d/dth sin(th)/th
+        dB = 0.5 - th2 / 8.0 + th2 * th2 / 144.0  # d/dth (1 - cos th)/th
+    else:
+        s, c = math.sin(th), math.cos(th)
+        A = s / th
+        B = (1.0 - c) / th
+        dA = (th * c - s) / (th * th)
+        dB = (th * s - (1.0 - c)) / (th * th)
+    return dt * A, dt * B, dt * dt * dA, dt * dt * dB
+
+
+def predict_mean(x, dt: float, model: str = "ct") -> tuple[float, ...]:
+    """The closed-form mean flow x(dt) of ``model`` ("ct" or "cv") from x (6 floats); yaw not wrapped."""
+    pn, pe, psi, vn, ve, r = (float(v) for v in x)
+    if model == "cv":
+        return (pn + vn * dt, pe + ve * dt, psi + r * dt, vn, ve, r)
+    a, b, _, _ = _ct_coefficients(r, dt)
+    th = r * dt
+    c, s = math.cos(th), math.sin(th)
+    return (
+        pn + a * vn - b * ve,  # p(dt) = p + [[a, -b], [b, a]] v
+        pe + b * vn + a * ve,
+        psi + th,  # psi(dt) = psi + r dt
+        c * vn - s * ve,  # v(dt) = Rot(r dt) v
+        s * vn + c * ve,
+        r,
+    )
+
+
+def transition_jacobian(x, dt: float, model: str = "ct") -> np.ndarray:
+    """F = d x(dt) / d x(0), the exact Jacobian of :func:`predict_mean`."""
+    F = np.eye(DIM_X)
+    F[IX_N, IX_VN] = F[IX_E, IX_VE] = dt
+    F[IX_YAW, IX_R] = dt
+    if model == "cv":
+        return F
+    vn, ve, r = float(x[IX_VN]), float(x[IX_VE]), float(x[IX_R])
+    a, b, da, db = _ct_coefficients(r, dt)
+    th = r * dt
+    c, s = math.cos(th), math.sin(th)
+    F[IX_N, IX_VN], F[IX_N, IX_VE], F[IX_N, IX_R] = a, -b, da * vn - db * ve
+    F[IX_E, IX_VN], F[IX_E, IX_VE], F[IX_E, IX_R] = b, a, db * vn + da * ve
+    F[IX_VN, IX_VN], F[IX_VN, IX_VE], F[IX_VN, IX_R] = c, -s, dt * (-s * vn - c * ve)
+    F[IX_VE, IX_VN], F[IX_VE, IX_VE], F[IX_VE, IX_R] = s, c, dt * (c * vn - s * ve)
+    return F
+
+
+def continuous_jacobian(x, model: str = "ct") -> np.ndarray:
+    """A = df/dx of the continuous dynamics at x (constant for "cv")."""
+    A = np.zeros((DIM_X, DIM_X))
+    A[IX_N, IX_VN] = A[IX_E, IX_VE] = A[IX_YAW, IX_R] = 1.0
+    if model == "ct":
+        vn, ve, r = float(x[IX_VN]), float(x[IX_VE]), float(x[IX_R])
+        A[IX_VN, IX_VE], A[IX_VN, IX_R] = -r, -ve  # v_n_dot = -r v_e
+        A[IX_VE, IX_VN], A[IX_VE, IX_R] = r, vn  # v_e_dot = r v_n
+    return A
+
+
+def discrete_process_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarray:
+    """Q = int_0^dt e^{A s} Qc e^{A^T s} ds for x_dot = A x + w, E[w w^T] = Qc delta (Van Loan 1978).
+
+    expm([[-A, Qc], [0, A^T]] dt) = [[., Phi^-1 Q], [0, Phi^T]], so Q = Phi (Phi^-1 Q).
+    """
+    n = A.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A
+    M[:n, n:] = Qc
+    M[n:, n:] = A.T
+    E = expm(M * dt)
+    Phi = E[n:, n:].T  # Phi = e^{A dt}
+    Q = Phi @ E[:n, n:]  # Q = Phi (Phi^-1 Q)
+    return 0.5 * (Q + Q.T)
+
+
+def _residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    """y = z - h(x) with the heading component wrapped to [-pi, pi)."""
+    y = z - hx
+    if y.shape[0] > IX_YAW:
+        y[IX_YAW] = wrap_pi(float(y[IX_YAW]))
+    return y
+
+
+# ---------------------------------------------------------------------------
+# filters
+
+
+class _MotionEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the closed-form mean flow; set ``dt`` before :meth:`predict`."""
+
+    def __init__(self, model: str, accel_psd: float, yaw_accel_psd: float, R3: np.ndarray):
+        super().__init__(dim_x=DIM_X, dim_z=3)
+        self.model = model
+        self.x = np.zeros(DIM_X)
+        self.Qc = np.diag([0.0, 0.0, 0.0, accel_psd, accel_psd, yaw_accel_psd])
+        self.R3, self.R2 = R3, R3[:2, :2]
+        self.dt = 0.0
+
+    def predict_x(self, u=0):
+        self.x = np.array(predict_mean(self.x, self.dt, self.model))  # x = f(x, dt), exact
+
+    def predict(self, u=0):
+        self.F = transition_jacobian(self.x, self.dt, self.model)  # F = df/dx at x_{k-1}
+        A = continuous_jacobian(self.x, self.model)
+        self.Q = discrete_process_noise(A, self.Qc, self.dt)  # Q = int e^{As} G Qc G' e^{A's} ds
+        super().predict(u)  # x = f(x); P = F P F' + Q
+        self.x[IX_YAW] = wrap_pi(float(self.x[IX_YAW]))
+
+    @property
+    def log_likelihood(self) -> float:
+        """log N(y; 0, S) of the last update, by Cholesky (filterpy's goes through scipy.stats, ~10x slower)."""
+        if self._log_likelihood is None:
+            L = np.linalg.cholesky(self.S)  # S = L L'
+            w = np.linalg.solve(L, self.y)  # w = L^-1 y, so y' S^-1 y = w'w
+            log_det = 2.0 * float(np.sum(np.log(np.diag(L))))
+            self._log_likelihood = -0.5 * (float(w @ w) + log_det + len(self.y) * math.log(2.0 * math.pi))
+        return self._log_likelihood
+
+    def update(self, z, R=None, HJacobian=None, Hx=None, **_):
+        H = _H3 if len(z) == 3 else _H2
+        if R is None:
+            R = self.R3 if len(z) == 3 else self.R2
+        # S = H P H' + R;  K = P H' S^-1;  x = x + K y;  P = (I - K H) P (I - K H)' + K R K'  (Joseph)
+        super().update(z, lambda x: H, lambda x: H @ x, R=R, residual=_residual)
+        self.x[IX_YAW] = wrap_pi(float(self.x[IX_YAW]))
+
+
+def _markov_2state(dt: float, quiet_s: float, manoeuvre_s: float) -> np.ndarray:
+    """M = expm(Lambda dt) of the chain quiet <-> manoeuvre with mean sojourns quiet_s, manoeuvre_s."""
+    a, b = 1.0 / quiet_s, 1.0 / manoeuvre_s
+    s = a + b
+    e = math.exp(-s * dt)
+    return np.array([[(b + a * e) / s, a * (1.0 - e) / s], [b * (1.0 - e) / s, (a + b * e) / s]])
+
+
+class TargetEstimator:
+    """The target's pose and velocities from timestamped pose fixes (see the module docstring)."""
+
+    def __init__(self, config: EstimatorConfig = EstimatorConfig()) -> None:
+        if not isinstance(config, EstimatorConfig):
+            raise ConfigError(f"estimator: expected an EstimatorConfig, got {type(config).__name__}")
+        self.config = config
+        self.stats = EstimatorStats()
+        self._R3 = np.diag([config.pos_noise_m**2, config.pos_noise_m**2, config.heading_noise_rad**2])
+        p_gate = math.erf(config.gate_sigma / math.sqrt(2.0))  # P(|N(0,1)| < gate_sigma)
+        self._gate = {m: float(chi2.ppf(p_gate, m)) for m in (2, 3)}  # d^2 thresholds per dof
+        self._clear()
+
+    # -- state ---------------------------------------------------------------
+    def _clear(self) -> None:
+        self._filters: list[_MotionEKF] = []
+        self._imm: IMMEstimator | None = None
+        self._means: list[tuple[float, ...]] = []  # posterior means as floats, for estimate()
+        self._mu: tuple[float, ...] = ()
+        self._t_filter = -math.inf  # time of the posterior = time of the last accepted fix
+        self._t_newest = -math.inf  # newest fix handled (accepted or rejected)
+        self._n_since_init = 0
+        self._rejected: list[tuple[float, np.ndarray, float | None]] = []
+
+    def reset(self) -> None:
+        """Forget the track (counters are kept; ``stats.resets`` counts this)."""
+        self._clear()
+        self.stats.resets += 1
+
+    @property
+    def initialised(self) -> bool:
+        """True once two fixes have been applied since the last (re-)initialisation."""
+        return self._n_since_init >= 2
+
+    # -- fixes ---------------------------------------------------------------
+    def update(self, t_fix: float, pos_ned_m, yaw_rad: float | None = None) -> bool:
+        """Offer a pose fix taken at ``t_fix``; True if it was applied (see the module docstring)."""
+        fix = self._parse(t_fix, pos_ned_m, yaw_rad)
+        if fix is None:
+            self.stats.fixes_invalid += 1
+            return False
+        t, z, yaw = fix
+        if t <= self._t_newest:
+            self.stats.fixes_stale += 1
+            return False
+        self._t_newest = t
+        if not self._filters or t - self._t_filter > self.config.reinit_gap_s:
+            if self._filters:
+                self.stats.resets += 1
+            self._initialise(t, z, yaw)
+            self.stats.fixes_applied += 1
+            return True
+        saved = self._snapshot()
+        self._predict(t - self._t_filter)
+        if self._gated(z):
+            self._correct(z)
+            self._t_filter = t
+            self._n_since_init += 1
+            self._rejected.clear()
+            self._cache()
+            self.stats.fixes_applied += 1
+            return True
+        self._restore(saved)
+        self._rejected.append((t, z, yaw))
+        if len(self._rejected) < self.config.max_consecutive_rejects:
+            self.stats.fixes_rejected += 1
+            return False
+        # the target really is elsewhere: restart from the last two rejected fixes
+        recent = self._rejected[-2:]
+        self._rejected.clear()
+        self.stats.resets += 1
+        self._initialise(*recent[0])
+        if len(recent) == 2:
+            t2, z2, yaw2 = recent[1]
+            self._predict(t2 - self._t_filter)
+            self._correct(z2)
+            self._t_filter = t2
+            self._n_since_init += 1
+            self._cache()
+        self.stats.fixes_applied += 1
+        return True
+
+    @staticmethod
+    def _parse(t_fix, pos_ned_m, yaw_rad):
+        try:
+            t = float(t_fix)
+            p = np.asarray(pos_ned_m, dtype=float).reshape(-1)
+            yaw = None if yaw_rad is None else float(yaw_rad)
+        except (TypeError, ValueError):
+            return None
+        if p.shape != (2,) or not (math.isfinite(t) and np.all(np.abs(p) < _POS_LIMIT_M)):
+            return None  # (NaN fails the comparison too)
+        if yaw is None:
+            return t, p.copy(), None
+        if not math.isfinite(yaw):
+            return None
+        return t, np.array([p[0], p[1], wrap_pi(yaw)]), yaw
+
+    def _new_filters(self) -> list[_MotionEKF]:
+        c = self.config
+        if c.model == "imm":
+            return [
+                _MotionEKF("ct", c.accel_psd, c.yaw_accel_psd, self._R3),
+                _MotionEKF("ct", c.imm_accel_psd, c.imm_yaw_accel_psd, self._R3),
+            ]
+        return [_MotionEKF(c.model, c.accel_psd, c.yaw_accel_psd, self._R3)]
+
+    def _initialise(self, t: float, z: np.ndarray, yaw: float | None) -> None:
+        c = self.config
+        x0 = np.zeros(DIM_X)
+        x0[:2] = z[:2]  # position from the fix
+        sig_yaw = c.heading_noise_rad if yaw is not None else math.pi
+        x0[IX_YAW] = z[IX_YAW] if yaw is not None else 0.0  # heading from the fix, if any
+        P0 = np.diag(
+            [c.pos_noise_m**2, c.pos_noise_m**2, sig_yaw**2]
+            + [c.init_speed_sigma_ms**2] * 2
+            + [c.init_yaw_rate_sigma_rads**2]
+        )
+        self._filters = self._new_filters()
+        for f in self._filters:
+            f.x, f.P = x0.copy(), P0.copy()
+        if len(self._filters) > 1:
+            self._imm = IMMEstimator(self._filters, mu=[0.5, 0.5], M=_markov_2state(1.0, c.imm_quiet_s, c.imm_manoeuvre_s))
+        self._t_filter = t
+        self._n_since_init = 1
+        self._rejected.clear()
+        self._cache()
+
+    def _snapshot(self):
+        s = [(f.x.copy(), f.P.copy()) for f in self._filters]
+        return s, (None if self._imm is None else self._imm.mu.copy())
+
+    def _restore(self, saved) -> None:
+        s, mu = saved
+        for f, (x, P) in zip(self._filters, s):
+            f.x, f.P = x, P
+        if self._imm is not None:
+            self._imm.mu = mu
+            self._imm._compute_mixing_probabilities()
+
+    def _unwrap_yaws(self) -> None:
+        """Put every filter's yaw within pi of the first one's, so the IMM's weighted sums are right."""
+        ref = float(self._filters[0].x[IX_YAW])
+        for f in self._filters[1:]:
+            f.x[IX_YAW] = ref + wrap_pi(float(f.x[IX_YAW]) - ref)
+
+    def _predict(self, dt: float) -> None:
+        for f in self._filters:
+            f.dt = dt
+        if self._imm is None:
+            self._filters[0].predict()
+            return
+        c = self.config
+        self._imm.M = _markov_2state(dt, c.imm_quiet_s, c.imm_manoeuvre_s)
+        self._imm._compute_mixing_probabilities()  # cbar = mu M, omega for this dt
+        self._unwrap_yaws()
+        self._imm.predict()  # mix, then each filter's predict (which re-wraps its yaw)
+        self._combine()
+
+    def _gated(self, z: np.ndarray) -> bool:
+        """Chi-square gate on the predicted innovation; with the IMM, passing for any one model is enough."""
+        m = z.shape[0]
+        H = _H3 if m == 3 else _H2
+        R = self._R3[:m, :m]
+        for f in self._filters:
+            y = _residual(z, H @ f.x)  # y = z - H x
+            S = H @ f.P @ H.T + R  # S = H P H' + R
+            d2 = float(y @ np.linalg.solve(S, y))  # d^2 = y' S^-1 y  ~ chi2(m)
+            if d2 <= self._gate[m]:
+                return True
+        return False
+
+    def _correct(self, z: np.ndarray) -> None:
+        if self._imm is None:
+            self._filters[0].update(z)
+            return
+        self._unwrap_yaws()
+        self._imm.update(z)  # each filter's Joseph update, mode likelihoods, mu, combined x
+        self._imm.mu = np.maximum(self._imm.mu, 1e-6)  # keep both modes alive
+        self._imm.mu /= self._imm.mu.sum()
+        self._imm._compute_mixing_probabilities()
+        self._combine()
+
+    def _combine(self) -> None:
+        """The IMM's combined x, P from yaws unwrapped around the first model's, then everything wrapped."""
+        self._unwrap_yaws()
+        self._imm._compute_state_estimate()  # x = sum mu_j x_j;  P = sum mu_j (P_j + (x_j - x)(x_j - x)')
+        self._imm.x[IX_YAW] = wrap_pi(float(self._imm.x[IX_YAW]))
+        for f in self._filters:
+            f.x[IX_YAW] = wrap_pi(float(f.x[IX_YAW]))
+
+    def _cache(self) -> None:
+        self._means = [tuple(float(v) for v in f.x) for f in self._filters]
+        self._mu = (1.0,) if self._imm is None else tuple(float(m) for m in self._imm.mu)
+
+    # -- output --------------------------------------------------------------
+    def estimate(self, t: float) -> TargetEstimate | None:
+        """The target predicted to ``t`` (closed-form mean only, no mutation), or None.
+
+        None before two fixes have been applied, or when ``|t - t_last_fix| > timeout_s``
+        (stale data is never handed out; nor is a far backwards prediction).
+        """
+        if self._n_since_init < 2:
+            return None
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            return None
+        dt = t - self._t_filter
+        if not abs(dt) <= self.config.timeout_s:  # also False for NaN
+            return None
+        model = "ct" if self.config.model == "imm" else self.config.model
+        if len(self._means) == 1:
+            pn, pe, psi, vn, ve, r = predict_mean(self._means[0], dt, model)
+        else:
+            # IMM output: mode-probability weighted sum of the models' predictions
+            ref = self._means[0][IX_YAW]
+            pn = pe = psi = vn = ve = r = 0.0
+            for mu, mean in zip(self._mu, self._means):
+                m = predict_mean(mean, dt, model)
+                pn += mu * m[0]
+                pe += mu * m[1]
+                psi += mu * (ref + wrap_pi(m[2] - ref))
+                vn += mu * m[3]
+                ve += mu * m[4]
+                r += mu * m[5]
+        return TargetEstimate(
+            t=t,
+            pos_ned_m=np.array((pn, pe)),
+            yaw_rad=wrap_pi(psi),
+            vel_ned_ms=np.array((vn, ve)),
+            yaw_rate_rads=r,
+            age_s=dt,
+        )

@@ -1,0 +1,438 @@
+"""Target estimator: the paper's circle target, wrap, gating, validity, discretisation, config."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from mpf_outer.errors import ConfigError
+from mpf_outer.estimator import (
+    EstimatorConfig,
+    TargetEstimator,
+    continuous_jacobian,
+    discrete_process_noise,
+    predict_mean,
+    transition_jacobian,
+)
+from mpf_outer.geometry import wrap_pi
+
+POS_NOISE_M = 1.0
+YAW_NOISE_RAD = math.radians(1.0)
+R_CIRCLE_M = 60.0
+SPEED_MS = 0.5
+RATE_RADS = SPEED_MS / R_CIRCLE_M  # clockwise in NED: yaw increasing
+
+
+class Unicycle:
+    """Truth: constant speed and yaw rate, course = yaw + crab (closed form)."""
+
+    def __init__(self, speed_ms=SPEED_MS, rate_rads=RATE_RADS, yaw0_rad=0.3, crab_rad=0.0, p0=(10.0, -20.0)):
+        self.v, self.r, self.yaw0, self.crab = speed_ms, rate_rads, yaw0_rad, crab_rad
+        self.p0 = np.asarray(p0, dtype=float)
+
+    def yaw(self, t):
+        return self.yaw0 + self.r * t
+
+    def pos(self, t):
+        c0, c = self.yaw0 + self.crab, self.yaw(t) + self.crab
+        if abs(self.r) < 1e-12:
+            return self.p0 + self.v * t * np.array([math.cos(c0), math.sin(c0)])
+        k = self.v / self.r  # p_dot = v [cos c, sin c]
+        return self.p0 + k * np.array([math.sin(c) - math.sin(c0), math.cos(c0) - math.cos(c)])
+
+    def vel(self, t):
+        c = self.yaw(t) + self.crab
+        return self.v * np.array([math.cos(c), math.sin(c)])
+
+    def fix(self, t, rng):
+        return (
+            t,
+            self.pos(t) + rng.normal(0.0, POS_NOISE_M, 2),
+            wrap_pi(self.yaw(t) + rng.normal(0.0, YAW_NOISE_RAD)),
+        )
+
+
+def feed(est, truth, rng, t0, t1):
+    """Fixes at 1 Hz over [t0, t1); returns the fixes."""
+    fixes = [truth.fix(float(t), rng) for t in np.arange(t0, t1, 1.0)]
+    for f in fixes:
+        est.update(*f)
+    return fixes
+
+
+def errors_at_10hz(est, truth, fixes, t_from):
+    """Velocity, position, yaw errors of estimate() at 10 Hz between the fixes, from t_from on."""
+    ev, ep, ey = [], [], []
+    for k, f in enumerate(fixes):
+        est.update(*f)
+        if f[0] < t_from:
+            continue
+        for j in range(10):
+            t = f[0] + 0.1 * j
+            e = est.estimate(t)
+            assert e is not None
+            ev.append(np.linalg.norm(e.vel_ned_ms - truth.vel(t)))
+            ep.append(np.linalg.norm(e.pos_ned_m - truth.pos(t)))
+            ey.append(wrap_pi(e.yaw_rad - truth.yaw(t)))
+    rms = lambda a: math.sqrt(float(np.mean(np.square(a))))  # noqa: E731
+    return rms(ev), rms(ep), rms(ey), max(np.abs(ey))
+
+
+def state_of(est):
+    return (
+        [(f.x.copy(), f.P.copy()) for f in est._filters],
+        None if est._imm is None else est._imm.mu.copy(),
+        est._t_filter,
+        copy.copy(est.stats),
+    )
+
+
+def assert_same_state(a, b):
+    (fa, mua, ta, sa), (fb, mub, tb, sb) = a, b
+    assert ta == tb and sa == sb
+    for (xa, Pa), (xb, Pb) in zip(fa, fb):
+        np.testing.assert_array_equal(xa, xb)
+        np.testing.assert_array_equal(Pa, Pb)
+    if mua is not None:
+        np.testing.assert_array_equal(mua, mub)
+
+
+def converged(seed=1, t_end=200.0, config=EstimatorConfig(), truth=None):
+    rng = np.random.default_rng(seed)
+    truth = truth or Unicycle()
+    est = TargetEstimator(config)
+    feed(est, truth, rng, 0.0, t_end)
+    return est, truth, rng
+
+
+# -- the paper's target -----------------------------------------------------
+
+
+def test_paper_circle_target_meets_figures():
+    """0.5 m/s on a 60 m circle, clockwise: after 300 s, 900 s at 10 Hz between 1 Hz fixes."""
+    rng = np.random.default_rng(7)
+    truth = Unicycle()
+    fixes = [truth.fix(float(t), rng) for t in range(0, 1200)]
+    vel, pos, yaw, _ = errors_at_10hz(TargetEstimator(), truth, fixes, t_from=300.0)
+    assert vel <= 0.05  # the acceptance figure
+    assert pos < 0.3
+    assert yaw < 0.005
+    # and the naive finite difference of the same fixes is far off (~1.4 m/s per axis)
+    fd = [np.linalg.norm((b[1] - a[1]) - truth.vel(b[0])) for a, b in zip(fixes[300:], fixes[301:])]
+    assert math.sqrt(np.mean(np.square(fd))) > 1.0
+
+
+def test_crab_angle_course_differs_from_heading():
+    truth = Unicycle(crab_rad=math.radians(10.0))
+    est, truth, rng = converged(seed=3, t_end=400.0, truth=truth)
+    e = est.estimate(399.5)
+    course = math.atan2(e.vel_ned_ms[1], e.vel_ned_ms[0])
+    assert abs(wrap_pi(course - e.yaw_rad - math.radians(10.0))) < math.radians(2.0)
+    assert abs(wrap_pi(e.yaw_rad - truth.yaw(399.5))) < 0.01
+    assert np.linalg.norm(e.vel_ned_ms - truth.vel(399.5)) < 0.05
+    assert e.yaw_rate_rads == pytest.approx(RATE_RADS, abs=1e-3)
+
+
+@pytest.mark.parametrize("model", ["ct", "cv", "imm"])
+def test_each_model_tracks_a_straight_leg(model):
+    truth = Unicycle(speed_ms=1.0, rate_rads=0.0, yaw0_rad=-2.0)
+    cfg = EstimatorConfig(model=model, accel_psd=1e-5, yaw_accel_psd=1e-8)
+    est, truth, rng = converged(seed=4, t_end=100.0, config=cfg, truth=truth)
+    fixes = [truth.fix(float(t), rng) for t in range(100, 200)]
+    vel, pos, yaw, _ = errors_at_10hz(est, truth, fixes, t_from=100.0)
+    assert vel < 0.05 and pos < 0.6 and yaw < 0.01
+    assert est.stats.fixes_rejected == 0
+
+
+# -- heading wrap ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rate_rads", [0.05, -0.05])
+def test_heading_wrap_at_pi(rate_rads):
+    """A target turning through yaw = +-pi: no 2 pi jump in the innovation, the state or the output."""
+    truth = Unicycle(speed_ms=1.0, rate_rads=rate_rads, yaw0_rad=math.copysign(2.0, rate_rads))
+    rng = np.random.default_rng(11)
+    est = TargetEstimator()
+    feed(est, truth, rng, 0.0, 60.0)  # first crossing of pi at t = 23 s
+    fixes = [truth.fix(float(t), rng) for t in range(60, 200)]  # crosses again at t = 149 s
+    _, pos, _, yaw_max = errors_at_10hz(est, truth, fixes, t_from=60.0)
+    assert est.stats.fixes_rejected == 0 and est.stats.resets == 0
+    assert yaw_max < 0.03
+    assert pos < 1.0
+    for t in range(200, 220):  # output and filter state stay in [-pi, pi) through the crossing
+        est.update(*truth.fix(float(t), rng))
+        assert all(-math.pi <= fl.x[2] < math.pi for fl in est._filters)
+        for j in range(10):
+            assert -math.pi <= est.estimate(t + 0.1 * j).yaw_rad < math.pi
+
+
+# -- bad fixes -------------------------------------------------------------------
+
+
+def test_stale_and_out_of_order_fixes_are_dropped_and_counted():
+    est, truth, rng = converged(t_end=60.0)
+    before = state_of(est)
+    e0 = est.estimate(59.5)
+    assert est.update(59.0, truth.pos(59.0), truth.yaw(59.0)) is False  # equal to the filter time
+    assert est.update(30.0, truth.pos(30.0) + 5.0, truth.yaw(30.0)) is False  # older
+    assert est.stats.fixes_stale == 2
+    assert_same_state(state_of(est), _with_stats(before, est))
+    e1 = est.estimate(59.5)
+    np.testing.assert_array_equal(e0.pos_ned_m, e1.pos_ned_m)
+    assert est.update(60.0, *truth.fix(60.0, rng)[1:]) is True
+    assert est.update(59.5, truth.pos(59.5)) is False  # arrived late, behind the newest
+    assert est.stats.fixes_stale == 3
+
+
+def _with_stats(before, est):
+    f, mu, t, _ = before
+    return f, mu, t, copy.copy(est.stats)
+
+
+@pytest.mark.parametrize(
+    "fix",
+    [
+        (61.0, [math.nan, 0.0], 0.1),
+        (61.0, [0.0, math.inf], 0.1),
+        (61.0, None, 0.1),
+        (61.0, [1.0, 2.0, 3.0], 0.1),
+        (61.0, "north", 0.1),
+        (61.0, [0.0, 0.0], math.nan),
+        (61.0, [0.0, 0.0], "up"),
+        (math.nan, [0.0, 0.0], 0.1),
+        (None, [0.0, 0.0], 0.1),
+        (61.0, [1e300, 0.0], 0.1),
+    ],
+)
+def test_invalid_fixes_are_dropped_counted_and_never_raise(fix):
+    est, truth, _ = converged(t_end=61.0)
+    before = state_of(est)
+    assert est.update(*fix) is False
+    assert est.stats.fixes_invalid == 1
+    assert_same_state(state_of(est), _with_stats(before, est))
+    assert est.estimate(61.5) is not None
+    fresh = TargetEstimator()
+    assert fresh.update(*fix) is False and fresh.estimate(61.0) is None  # nor does one initialise
+
+
+def test_counters_account_for_every_call():
+    est, truth, rng = converged(t_end=30.0)
+    est.update(29.0, truth.pos(29.0))  # stale
+    est.update(30.0, [math.nan, 0.0])  # invalid
+    est.update(30.0, truth.pos(30.0) + 50.0, truth.yaw(30.0))  # rejected
+    s = est.stats
+    assert s.fixes_applied + s.fixes_stale + s.fixes_rejected + s.fixes_invalid == 33
+    assert (s.fixes_applied, s.fixes_stale, s.fixes_rejected, s.fixes_invalid) == (30, 1, 1, 1)
+
+
+# -- validity ------------------------------------------------------------------------
+
+
+def test_validity_needs_two_fixes_and_times_out():
+    truth, rng = Unicycle(), np.random.default_rng(2)
+    est = TargetEstimator()
+    assert est.estimate(0.0) is None
+    est.update(*truth.fix(0.0, rng))
+    assert est.estimate(0.5) is None  # velocity unobservable from one fix
+    est.update(*truth.fix(1.0, rng))
+    e = est.estimate(1.5)
+    assert e is not None and e.age_s == pytest.approx(0.5)
+    timeout = est.config.timeout_s
+    assert est.estimate(1.0 + timeout - 1e-6) is not None
+    assert est.estimate(1.0 + timeout + 1e-6) is None  # stale data is never handed out
+    assert est.estimate(1.0 - timeout - 1e-6) is None
+    assert est.estimate(math.nan) is None
+
+
+def test_estimate_slightly_before_the_last_fix_is_the_backward_prediction():
+    est, truth, _ = converged(t_end=300.0)
+    e = est.estimate(298.8)
+    assert e.age_s == pytest.approx(-0.2)
+    assert np.linalg.norm(e.pos_ned_m - truth.pos(298.8)) < 0.5
+
+
+def test_gap_goes_invalid_then_continues():
+    """30 s of silence: invalid after timeout_s; when fixes resume the filter continues (no re-init)."""
+    est, truth, rng = converged(t_end=400.0)
+    assert est.estimate(399.0 + 4.0) is not None
+    assert all(est.estimate(t) is None for t in np.arange(404.5, 430.0, 0.5))
+    fixes = [truth.fix(float(t), rng) for t in range(430, 440)]
+    assert est.update(*fixes[0]) is True
+    e = est.estimate(430.5)
+    assert e is not None
+    assert np.linalg.norm(e.vel_ned_ms - truth.vel(430.5)) < 0.05  # kept across the gap
+    assert np.linalg.norm(e.pos_ned_m - truth.pos(430.5)) < 1.0
+    assert est.stats.resets == 0 and est.stats.fixes_rejected == 0
+
+
+def test_long_gap_restarts_the_track():
+    est, truth, rng = converged(t_end=100.0)
+    t = 99.0 + est.config.reinit_gap_s + 10.0
+    assert est.update(*truth.fix(t, rng)) is True
+    assert est.stats.resets == 1
+    assert est.estimate(t) is None  # a fresh track needs its second fix
+    assert est.update(*truth.fix(t + 1.0, rng)) is True
+    assert est.estimate(t + 1.0) is not None
+
+
+# -- gating ------------------------------------------------------------------------------
+
+
+def test_single_outlier_is_rejected_and_leaves_the_estimate_alone():
+    est, truth, rng = converged(t_end=300.0)
+    twin = copy.deepcopy(est)
+    t, p, y = truth.fix(300.0, rng)
+    assert est.update(t, p + np.array([50.0, 0.0]), y) is False
+    assert est.stats.fixes_rejected == 1
+    for k in range(301, 320):
+        f = truth.fix(float(k), rng)
+        assert est.update(*f) is True
+        twin.update(*f)
+    a, b = est.estimate(319.5), twin.estimate(319.5)  # twin: the same fixes without the outlier
+    np.testing.assert_array_equal(a.pos_ned_m, b.pos_ned_m)  # the rejection left no trace
+    np.testing.assert_array_equal(a.vel_ned_ms, b.vel_ned_ms)
+    assert np.linalg.norm(a.pos_ned_m - truth.pos(319.5)) < 0.5
+    assert est.stats.resets == 0
+
+
+def test_permanent_jump_reinitialises_after_max_consecutive_rejects():
+    est, truth, rng = converged(t_end=300.0)
+    n = est.config.max_consecutive_rejects
+    jump = np.array([-120.0, 80.0])
+    results = []
+    for k in range(300, 300 + n + 5):
+        t, p, y = truth.fix(float(k), rng)
+        results.append(est.update(t, p + jump, y))
+    assert results[: n - 1] == [False] * (n - 1)
+    assert all(results[n - 1 :])
+    assert est.stats.fixes_rejected == n - 1 and est.stats.resets == 1
+    t_last = 300.0 + n + 4
+    e = est.estimate(t_last)
+    assert e is not None
+    assert np.linalg.norm(e.pos_ned_m - (truth.pos(t_last) + jump)) < 2.0
+    assert abs(wrap_pi(e.yaw_rad - truth.yaw(t_last))) < 0.05
+
+
+# -- estimate() is a pure prediction ----------------------------------------------------------
+
+
+def test_estimate_does_not_mutate_state():
+    est, truth, rng = converged(t_end=120.0)
+    twin = copy.deepcopy(est)
+    before = state_of(est)
+    first = est.estimate(119.7)
+    for t in (119.7, 119.2, 125.0, 200.0, 119.7, 118.9):
+        est.estimate(t)
+    assert_same_state(state_of(est), before)
+    again = est.estimate(119.7)
+    np.testing.assert_array_equal(first.pos_ned_m, again.pos_ned_m)
+    np.testing.assert_array_equal(first.vel_ned_ms, again.vel_ned_ms)
+    assert (first.yaw_rad, first.yaw_rate_rads) == (again.yaw_rad, again.yaw_rate_rads)
+    for k in range(120, 130):  # and the future is the same as without the calls
+        f = truth.fix(float(k), rng)
+        est.update(*f)
+        twin.update(*f)
+    a, b = est.estimate(129.4), twin.estimate(129.4)
+    np.testing.assert_array_equal(a.pos_ned_m, b.pos_ned_m)
+    np.testing.assert_array_equal(a.vel_ned_ms, b.vel_ned_ms)
+
+
+def test_position_only_fixes_leave_heading_to_the_prediction():
+    est, truth, rng = converged(t_end=300.0)
+    yaw_before = est.estimate(299.0).yaw_rad
+    for k in range(300, 310):
+        t, p, _ = truth.fix(float(k), rng)
+        assert est.update(t, p) is True
+    e = est.estimate(309.0)
+    assert e.yaw_rad == pytest.approx(wrap_pi(yaw_before + e.yaw_rate_rads * 10.0), abs=2e-3)
+    assert abs(wrap_pi(e.yaw_rad - truth.yaw(309.0))) < 0.01
+
+
+def test_reset_forgets_the_track():
+    est, truth, rng = converged(t_end=20.0)
+    est.reset()
+    assert est.estimate(19.5) is None and est.stats.resets == 1
+    assert est.update(*truth.fix(19.0, rng)) is True  # the newest-fix time is forgotten too
+
+
+# -- the model, in closed form ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dt", [0.4, 3.0])
+def test_process_noise_matches_the_cv_closed_form(dt):
+    qa, qr = 2e-3, 3e-5
+    Qc = np.diag([0.0, 0.0, 0.0, qa, qa, qr])
+    Q = discrete_process_noise(continuous_jacobian(np.zeros(6), "cv"), Qc, dt)
+    block = np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])  # white-noise acceleration
+    expected = np.zeros((6, 6))
+    for i, j, q in ((0, 3, qa), (1, 4, qa), (2, 5, qr)):  # (p_n, v_n), (p_e, v_e), (psi, r)
+        expected[np.ix_([i, j], [i, j])] = q * block
+    np.testing.assert_allclose(Q, expected, rtol=1e-10, atol=1e-16)
+
+
+def test_ct_mean_is_the_exact_circle():
+    truth = Unicycle(crab_rad=0.2)
+    t0, dt = 37.0, 12.5
+    x0 = [*truth.pos(t0), truth.yaw(t0), *truth.vel(t0), RATE_RADS]
+    x1 = predict_mean(x0, dt, "ct")
+    np.testing.assert_allclose(x1[:2], truth.pos(t0 + dt), atol=1e-9)
+    np.testing.assert_allclose(x1[3:5], truth.vel(t0 + dt), atol=1e-12)
+    assert x1[2] == pytest.approx(truth.yaw(t0 + dt))
+    # and it degrades continuously to the straight line at r = 0
+    xs = predict_mean([0, 0, 0, 1.0, 0.5, 1e-9], 10.0, "ct")
+    np.testing.assert_allclose(xs[:2], [10.0, 5.0], atol=1e-6)
+
+
+@pytest.mark.parametrize("model", ["ct", "cv"])
+@pytest.mark.parametrize("r", [0.3, 1e-5, 0.0])
+def test_transition_jacobian_matches_finite_differences(model, r):
+    x = np.array([3.0, -2.0, 0.7, 0.4, -0.8, r])
+    dt = 1.7
+    F = transition_jacobian(x, dt, model)
+    num = np.zeros((6, 6))
+    h = 1e-6
+    for j in range(6):
+        e = np.zeros(6)
+        e[j] = h
+        num[:, j] = (np.array(predict_mean(x + e, dt, model)) - np.array(predict_mean(x - e, dt, model))) / (2 * h)
+    np.testing.assert_allclose(F, num, atol=1e-7)
+
+
+# -- config ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("pos_noise_m", 0.0),
+        ("pos_noise_m", -1.0),
+        ("heading_noise_rad", math.nan),
+        ("accel_psd", -1e-3),
+        ("accel_psd", "big"),
+        ("yaw_accel_psd", math.inf),
+        ("timeout_s", 0.0),
+        ("gate_sigma", 0.5),
+        ("max_consecutive_rejects", 0),
+        ("max_consecutive_rejects", 2.5),
+        ("max_consecutive_rejects", True),
+        ("model", "kalman"),
+        ("reinit_gap_s", 1.0),  # shorter than timeout_s
+        ("init_speed_sigma_ms", None),
+        ("imm_quiet_s", -5.0),
+    ],
+)
+def test_config_rejects_bad_values_naming_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        EstimatorConfig(**{field: value})
+
+
+def test_config_defaults_are_valid_and_frozen():
+    cfg = EstimatorConfig()
+    assert cfg.model == "imm" and cfg.max_consecutive_rejects == 3
+    with pytest.raises(AttributeError):
+        cfg.timeout_s = 1.0  # type: ignore[misc]
+    with pytest.raises(ConfigError, match="EstimatorConfig"):
+        TargetEstimator({"timeout_s": 5.0})  # type: ignore[arg-type]
