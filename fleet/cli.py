@@ -1,6 +1,7 @@
 """``mpf-fleet``: run fleets of CMPF vehicles.
 
     mpf-fleet sim SCENARIO [--seed N] [--duration S] [--json FILE] [--noise-free]
+    mpf-fleet paper [--seeds N] [--duration S] [--workers N] [--json FILE]
     mpf-fleet scenarios
 
 SCENARIO is a built-in name (``mpf-fleet scenarios`` lists them) or a fleet
@@ -67,6 +68,28 @@ def cmd_sim(args) -> int:
     return 0 if healthy else 1
 
 
+def cmd_paper(args) -> int:
+    from . import paper
+
+    def progress(done, total):
+        print(f"\r  {done}/{total} runs", end="", file=sys.stderr, flush=True)
+
+    runs = paper.run_matrix(seeds=range(1, args.seeds + 1), duration_s=args.duration, workers=args.workers,
+                            progress=progress)
+    print(file=sys.stderr)
+    summary = {name: paper.summarise(r) for name, r in runs.items()}
+    print(paper.table(summary))
+    print()
+    results = paper.claims(summary)
+    for c in results:
+        print(f"  [{'pass' if c.ok else 'FAIL'}] {c.text}: {c.value}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"summary": summary, "claims": [vars(c) for c in results], "runs": runs}, fh, indent=2)
+        print(f"written to {args.json}")
+    return 0 if all(c.ok for c in results) else 1
+
+
 def cmd_scenarios(args) -> int:
     from .scenario import BUILTIN, load_scenario
 
@@ -106,6 +129,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise-free", action="store_true",
                    help="no noise on target fixes and no message loss (currents and lags stay)")
     s.set_defaults(func=cmd_sim)
+    pp = sub.add_parser("paper", help="reproduce the paper's experiments over many seeds and check its claims")
+    pp.add_argument("--seeds", type=_seed, default=10, help="seeds 1..N (default 10)")
+    pp.add_argument("--duration", type=_positive_float, default=900.0, metavar="S")
+    pp.add_argument("--workers", type=_seed, default=2, help="processes (default 2)")
+    pp.add_argument("--json", metavar="FILE")
+    pp.set_defaults(func=cmd_paper)
     sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
     return p
 

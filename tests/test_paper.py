@@ -1,0 +1,46 @@
+"""Reproduction of the paper's experiments (section 4.2) on the built-in
+scenarios, medians over 10 seeds of 900 s, with the sea state of a real trial.
+
+One module-scoped run of the whole matrix (40 simulations, two processes)
+feeds every test here; ``mpf-fleet paper`` prints the same table.
+"""
+
+import pytest
+
+from fleet import paper
+
+
+@pytest.fixture(scope="module")
+def summary():
+    runs = paper.run_matrix(seeds=range(1, 11), duration_s=900.0, workers=2)
+    s = {name: paper.summarise(r) for name, r in runs.items()}
+    print("\n" + paper.table(s))
+    return s
+
+
+def test_error_ranks_as_the_paper_nominal_sliding_observer(summary):
+    e = [summary[n]["mpf_error_rms_m"] for n in ("paper-exp1", "paper-exp2", "paper-dob3")]
+    assert e[0] > e[1] > e[2]
+    p95 = [summary[n]["mpf_error_p95_m"] for n in ("paper-exp1", "paper-exp2", "paper-dob3")]
+    assert p95[0] > p95[1] > p95[2]
+
+
+def test_observer_variants_beat_the_field_figures_by_a_wide_margin(summary):
+    # the paper's field figure was < 3 m; we hold <= 0.6 m for the worst vehicle's median p95
+    assert summary["paper-dob3"]["mpf_error_p95_worst_vehicle_m"] <= 0.6
+    assert summary["paper-exp3"]["mpf_error_p95_worst_vehicle_m"] <= 0.6
+
+
+def test_path_variables_agree(summary):
+    # the paper's field figure was < 4 m
+    assert summary["paper-dob3"]["gamma_disagreement_p95_m"] <= 2.0
+    assert summary["paper-exp3"]["gamma_disagreement_p95_m"] <= 3.0
+
+
+def test_target_velocity_estimate(summary):
+    for name, s in summary.items():
+        assert s["target_velocity_error_rms_ms"] <= 0.05, name
+
+
+def test_no_setpoint_is_ever_nan_or_out_of_limits(summary):
+    assert all(s["bad_setpoints"] == 0 for s in summary.values())
