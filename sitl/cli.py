@@ -1,0 +1,153 @@
+"""``mpf-sitl``: simulated ArduPilot-Rover-like vehicles (and a target) on MAVLink 2 over UDP.
+
+    mpf-sitl [--count N] [--sysid S] [--port P] [--out HOST:PORT ...] [--speedup X]
+             [--home LAT,LON,ALT,HDG] [--spacing M] [--frame boat|rover]
+             [--target] [--target-sysid ID] [--target-port P] [--target-noise M]
+             [--key PASSPHRASE] [--gps-delay S] [--current SPEED,DIR_DEG] [--duration S]
+
+Vehicle ``k`` (0-based) has system id ``S + k`` and listens on UDP port
+``P + k`` (answering whoever sends to it, like ArduPilot's ``udpin``); every
+vehicle also streams to each ``--out``. Connect with
+``mavproxy.py --master udpout:127.0.0.1:5760`` or point QGroundControl's UDP
+link at the vehicle's port. Stops cleanly on SIGINT / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+
+import numpy as np
+import pymap3d
+
+from mpf_outer.errors import ConfigError
+
+from .environment import ConstantCurrent, NoCurrent
+from .model import VehicleConfig
+from .params import Params
+from .rover import RoverVehicle, StartPose
+from .server import Endpoint, SitlServer, signing_key
+from .target import CircleTarget
+from .target_link import TargetBroadcaster
+
+
+def _floats(text: str, n: int, what: str) -> list[float]:
+    parts = text.split(",")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, got {text!r}") from None
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated finite numbers, got {text!r}")
+    return vals
+
+
+def _home(text: str):
+    lat, lon, alt, hdg = _floats(text, 4, "--home")
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"--home: latitude/longitude out of range in {text!r}")
+    return lat, lon, alt, hdg
+
+
+def _hostport(text: str):
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _port(text: str) -> int:
+    if not text.isdigit() or not 0 <= int(text) < 65536:
+        raise argparse.ArgumentTypeError(f"expected a UDP port 0..65535, got {text!r}")
+    return int(text)
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mpf-sitl", description=__doc__.splitlines()[0])
+    p.add_argument("--count", type=int, default=1, help="number of vehicles (default 1)")
+    p.add_argument("--sysid", type=int, default=1, help="system id of the first vehicle (default 1)")
+    p.add_argument("--port", type=_port, default=5760, help="UDP port of the first vehicle (default 5760)")
+    p.add_argument("--bind", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--out", type=_hostport, action="append", default=[], metavar="HOST:PORT",
+                   help="also stream every vehicle's telemetry to HOST:PORT (repeatable)")
+    p.add_argument("--speedup", type=_positive, default=1.0, help="simulation time per wall time (default 1)")
+    p.add_argument("--home", type=_home, default=(41.185, -8.705, 0.0, 0.0), metavar="LAT,LON,ALT,HDG")
+    p.add_argument("--spacing", type=float, default=10.0, help="metres east between vehicles (default 10)")
+    p.add_argument("--frame", choices=("boat", "rover"), default="boat")
+    p.add_argument("--gps-delay", type=float, default=0.0, metavar="S",
+                   help="seconds from boot to GPS fix and EKF origin (setpoints are dropped before)")
+    p.add_argument("--current", type=lambda s: _floats(s, 2, "--current"), metavar="SPEED,DIR_DEG",
+                   help="constant current, m/s and direction it flows towards")
+    p.add_argument("--key", metavar="PASSPHRASE", help="MAVLink 2 signing passphrase (SHA-256, as MAVProxy)")
+    p.add_argument("--target", action="store_true", help="also run the paper's target vessel")
+    p.add_argument("--target-sysid", type=int, default=100)
+    p.add_argument("--target-port", type=_port, default=None, help="default: the port after the last vehicle's")
+    p.add_argument("--target-period", type=_positive, default=1.0, metavar="S")
+    p.add_argument("--target-noise", type=float, default=0.0, metavar="M", help="1-sigma position noise")
+    p.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S simulated seconds")
+    return p
+
+
+def build_endpoints(args) -> list[Endpoint]:
+    if not 1 <= args.count <= 200:
+        raise ConfigError(f"--count: must be 1..200, got {args.count}")
+    if not 1 <= args.sysid or args.sysid + args.count - 1 > 250:
+        raise ConfigError(f"--sysid: vehicles need ids {args.sysid}..{args.sysid + args.count - 1}, within 1..250")
+    lat0, lon0, alt0, hdg = args.home
+    key = signing_key(args.key) if args.key else None
+    current = NoCurrent()
+    if args.current:
+        spd, d = args.current[0], math.radians(args.current[1])
+        current = ConstantCurrent((spd * math.cos(d), spd * math.sin(d)))
+    eps = []
+    for k in range(args.count):
+        lat, lon, alt = pymap3d.ned2geodetic(0.0, k * args.spacing, 0.0, lat0, lon0, alt0)
+        params = Params({"FRAME_CLASS": 2 if args.frame == "boat" else 1, "SIM_GPS_DELAY": args.gps_delay})
+        v = RoverVehicle(sysid=args.sysid + k, home=(lat, lon, alt), start=StartPose(0.0, 0.0, math.radians(hdg)),
+                         vehicle=VehicleConfig(), current=current, params=params,
+                         rng=np.random.default_rng(args.sysid + k))
+        port = 0 if args.port == 0 else args.port + k
+        eps.append(Endpoint(v, v.sysid, port, args.bind, tuple(args.out), key))
+    if args.target:
+        tport = args.target_port if args.target_port is not None else (0 if args.port == 0 else args.port + args.count)
+        tgt = TargetBroadcaster(args.target_sysid, (lat0, lon0, alt0), CircleTarget(center_ned_m=(0.0, 60.0)),
+                                period_s=args.target_period, pos_noise_m=args.target_noise)
+        eps.append(Endpoint(tgt, tgt.sysid, tport, args.bind, tuple(args.out), key))
+    return eps
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        endpoints = build_endpoints(args)
+        server = SitlServer(endpoints, speedup=args.speedup)
+        server.open()
+    except (ConfigError, OSError) as exc:
+        print(f"mpf-sitl: error: {exc}", file=sys.stderr)
+        return 2
+    for ep in endpoints:
+        kind = "target " if isinstance(ep.entity, TargetBroadcaster) else "vehicle"
+        print(f"{kind} sysid {ep.sysid:3d} on udp {ep.bind_host}:{ep.port}", flush=True)
+    signal.signal(signal.SIGINT, server.stop)
+    signal.signal(signal.SIGTERM, server.stop)
+    try:
+        server.run(duration_s=args.duration)
+    finally:
+        server.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
