@@ -113,6 +113,11 @@ class Endpoint:
             except Exception:  # robust_parsing should prevent this; never let a datagram kill the loop
                 self.stats.bad_data += 1
                 continue
+            # A datagram is a unit: never let a truncated frame swallow the next datagram.
+            if len(parser.buf) > parser.buf_index:
+                self.stats.bad_data += 1
+            parser.buf, parser.buf_index = bytearray(), 0
+            parser.expected_length = M.HEADER_LEN_V1 + 2
             for msg in msgs:
                 if msg.get_type() == "BAD_DATA":
                     if "signature" in str(getattr(msg, "reason", "")).lower():
