@@ -42,13 +42,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpf_outer.geometry import wrap_pi
 
 from . import model as vm
 from .environment import ConstantCurrent, NoCurrent
+from .geodesy import LocalGeodetic
 from .params import Params
 
 # Rover's Mode::Number
@@ -159,6 +159,7 @@ class RoverVehicle:
         self._out: list = []
         self._origin_announced = False
         self._cmd = (0.0, 0.0)
+        self._geo = LocalGeodetic(self.home)
 
     # -- identity ------------------------------------------------------------
     @property
@@ -552,8 +553,7 @@ class RoverVehicle:
                 self._next_due[mid] = due + iv if due + iv > self.t else self.t + iv
 
     def _geodetic(self, north: float, east: float):
-        lat, lon, alt = pymap3d.ned2geodetic(north, east, 0.0, *self.home)
-        return lat, lon, alt
+        return self._geo.geodetic(north, east)
 
     def _reported_ned(self):
         p = self.state.pos_ned_m

@@ -14,9 +14,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from .geodesy import LocalGeodetic
 from .target import CircleTarget, TargetTruth
 
 
@@ -42,6 +42,7 @@ class TargetBroadcaster:
         self._out = []
         self.fixes_sent = 0
         self.fixes_dropped = 0
+        self._geo = LocalGeodetic(self.origin)
 
     def pop_outgoing(self) -> list:
         out, self._out = self._out, []
@@ -78,7 +79,7 @@ class TargetBroadcaster:
             dn, de = self.rng.normal(0.0, self.pos_noise_m, 2)
             n, e = n + dn, e + de
         yaw = tr.yaw_rad + (self.rng.normal(0.0, self.heading_noise_rad) if self.heading_noise_rad > 0 else 0.0)
-        lat, lon, alt = pymap3d.ned2geodetic(n, e, 0.0, *self.origin)
+        lat, lon, alt = self._geo.geodetic(float(n), float(e))
         vn, ve = float(tr.vel_ned_ms[0]), float(tr.vel_ned_ms[1])
         t_ms = int(self.t * 1000) & 0xFFFFFFFF
         hdg_cdeg = int(round(math.degrees(yaw) * 100)) % 36000

@@ -343,3 +343,17 @@ def test_physics_is_the_same_at_any_speedup():
         finals.append((v.state.pos_ned_m.copy(), v.state.yaw_rad))
     (p1, y1), (p2, y2) = finals
     assert np.linalg.norm(p1 - p2) < 0.3 and abs(y1 - y2) < 0.05
+
+
+def test_fast_geodesy_matches_pymap3d():
+    import pymap3d
+    from sitl.geodesy import LocalGeodetic
+    geo = LocalGeodetic(HOME)
+    rng = np.random.default_rng(3)
+    walk = np.cumsum(rng.normal(0, 3.0, (3000, 2)), axis=0)      # a vehicle wandering ~km
+    for n, e in walk[::37]:
+        lat, lon, alt = geo.geodetic(n, e)
+        lat0, lon0, alt0 = pymap3d.ned2geodetic(n, e, 0.0, *HOME)
+        n2, e2, _ = pymap3d.geodetic2ned(lat, lon, alt0, *HOME)
+        assert math.hypot(n2 - n, e2 - e) < 1e-3                  # below a millimetre
+        assert abs(alt - alt0) < 1e-3

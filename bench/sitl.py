@@ -1,0 +1,155 @@
+"""CPU cost of the MAVLink SITL: per simulated vehicle at real time, and the
+highest speed-up one vehicle sustains.
+
+    python3 bench/sitl.py [--counts 1,10,50] [--seconds 5]
+
+Each measurement runs ``mpf-sitl`` as a child process with a client that
+registers with every vehicle (so telemetry is really packed and sent) and
+drains what arrives; CPU is the child's user + system time from ``getrusage``.
+A speed-up is sustained when the child needs less than 80 % of one core for
+it (beyond 100 % simulation time would run ahead of what the physics
+computes; the 20 % is headroom for the clients a test also runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+# Run as a script, this file's folder comes first on sys.path and its name would
+# shadow the ``sitl`` package: put the repository root there instead.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path = [os.path.dirname(_HERE)] + [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
+import resource
+import selectors
+import socket
+import subprocess
+import time
+
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+
+def _free_port_block(n: int) -> int:
+    for _ in range(50):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        base = s.getsockname()[1]
+        s.close()
+        if base + n < 65000:
+            ok = True
+            for k in range(n):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                try:
+                    t.bind(("127.0.0.1", base + k))
+                except OSError:
+                    ok = False
+                finally:
+                    t.close()
+            if ok:
+                return base
+    raise RuntimeError("no free block of UDP ports")
+
+
+def run(count: int, speedup: float, wall_s: float) -> dict:
+    """CPU seconds per wall second of an ``mpf-sitl`` with ``count`` vehicles at ``speedup``."""
+    port = _free_port_block(count)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--count", str(count), "--port", str(port),
+                             "--speedup", str(speedup), "--duration", str(wall_s * speedup)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for _ in range(count):
+        proc.stdout.readline()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(mav)
+    for k in range(count):
+        sock.sendto(hb, ("127.0.0.1", port + k))
+    sel = selectors.DefaultSelector()
+    sel.register(sock, selectors.EVENT_READ)
+    received = 0
+    t0 = time.monotonic()
+    try:
+        while proc.poll() is None and time.monotonic() - t0 < wall_s * 3 + 10:
+            for _ in sel.select(timeout=0.05):
+                try:
+                    while True:
+                        sock.recvfrom(65535)
+                        received += 1
+                except BlockingIOError:
+                    pass
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+        sock.close()
+        sel.close()
+    wall = time.monotonic() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"count": count, "speedup": speedup, "wall_s": wall, "cpu_s": cpu, "cpu_fraction": cpu / wall,
+            "datagrams": received}
+
+
+def cpu_per_sim_second(count: int = 1, sim_s: float = 120.0) -> float:
+    """CPU seconds one simulated second costs, in process: physics, telemetry, packing, sending."""
+    from sitl.rover import RoverVehicle
+    from sitl.server import Endpoint
+
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    eps = []
+    for k in range(count):
+        ep = Endpoint(RoverVehicle(sysid=1 + k, home=(41.185, -8.705, 0.0)), 1 + k, 0)
+        ep.open()
+        ep.peers[sink.getsockname()] = None  # as if the client had registered
+        eps.append(ep)
+    c0 = time.process_time()
+    t = 0.0
+    while t < sim_s:
+        t += 0.05
+        for ep in eps:
+            ep.entity.advance(t)
+            ep.flush(time.time())
+        try:
+            while True:
+                sink.recv(65535, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            pass
+    cpu = time.process_time() - c0
+    for ep in eps:
+        ep.close()
+    sink.close()
+    return cpu / sim_s / count
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--counts", default="1,10,50")
+    ap.add_argument("--seconds", type=float, default=5.0)
+    args = ap.parse_args()
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+
+    startup = run(1, 1.0, 0.001)["cpu_s"]   # interpreter start and imports, paid once
+    print(f"CPU of mpf-sitl at real time, {args.seconds:.0f} s wall each (start-up {startup:.2f} s CPU subtracted)")
+    for n in (int(c) for c in args.counts.split(",")):
+        r = run(n, 1.0, args.seconds)
+        frac = max(r["cpu_s"] - startup, 0.0) / r["wall_s"]
+        print(f"  {n:4d} vehicles: {100 * frac:6.1f} % of a core, {100 * frac / n:5.2f} % per vehicle, "
+              f"{r['datagrams'] / r['wall_s']:7.0f} datagrams/s received")
+
+    cost = cpu_per_sim_second()
+    print(f"\none vehicle, in process: {1e3 * cost:.2f} ms CPU per simulated second "
+          f"(physics at 20 Hz, default telemetry packed and sent)")
+    best = 0.8 / cost
+    print(f"highest speed-up one vehicle sustains at < 80 % of a core: ~{best:.0f}x")
+    x = float(int(best // 10 * 10) or 1)
+    r = run(1, x, 3.0)
+    print(f"  check as a process at {x:.0f}x: {100 * max(r['cpu_s'] - startup, 0) / r['wall_s']:.0f} % of a core")
+
+
+if __name__ == "__main__":
+    main()
