@@ -96,6 +96,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target-port", type=_port, default=None, help="default: the port after the last vehicle's")
     p.add_argument("--target-period", type=_positive, default=1.0, metavar="S")
     p.add_argument("--target-noise", type=float, default=0.0, metavar="M", help="1-sigma position noise")
+    p.add_argument("--n2k-interface", metavar="IFACE",
+                   help="also publish the target as NMEA 2000 PGNs on a python-can bus "
+                        "(virtual, udp_multicast, socketcan)")
+    p.add_argument("--n2k-channel", default=None, metavar="CH",
+                   help="the bus channel (udp_multicast: 239.74.163.2; socketcan: can0)")
     p.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S simulated seconds")
     return p
 
@@ -142,10 +147,31 @@ def main(argv=None) -> int:
         print(f"{kind} sysid {ep.sysid:3d} on udp {ep.bind_host}:{ep.port}", flush=True)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
+    publisher, on_tick = None, None
+    target = next((ep.entity for ep in endpoints if isinstance(ep.entity, TargetBroadcaster)), None)
+    if args.n2k_interface and target is not None:
+        from .nmea2000 import Nmea2000Publisher
+
+        try:
+            publisher = Nmea2000Publisher(args.n2k_interface, args.n2k_channel)
+        except Exception as exc:  # python-can raises its own error types per interface
+            print(f"mpf-sitl: error: cannot open the NMEA 2000 bus: {exc}", file=sys.stderr)
+            server.close()
+            return 2
+        print(f"target  NMEA 2000 on {args.n2k_interface}:{args.n2k_channel}", flush=True)
+
+        def on_tick(_t):
+            for fix in target.pop_fixes():
+                try:
+                    publisher.publish(fix, target.origin)
+                except Exception:  # a full or failing bus must not stop the MAVLink side
+                    target.n2k_errors = getattr(target, "n2k_errors", 0) + 1
     try:
-        server.run(duration_s=args.duration)
+        server.run(duration_s=args.duration, on_tick=on_tick)
     finally:
         server.close()
+        if publisher is not None:
+            publisher.close()
     return 0
 
 

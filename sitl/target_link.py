@@ -40,12 +40,18 @@ class TargetBroadcaster:
         self._next_fix = 0.0
         self._next_hb = 0.0
         self._out = []
+        self._fixes = []
         self.fixes_sent = 0
         self.fixes_dropped = 0
         self._geo = LocalGeodetic(self.origin)
 
     def pop_outgoing(self) -> list:
         out, self._out = self._out, []
+        return out
+
+    def pop_fixes(self) -> list:
+        """The poses broadcast since the last call (noise included), for other buses (NMEA 2000)."""
+        out, self._fixes = self._fixes, []
         return out
 
     def handle(self, msg, t: float) -> None:
@@ -80,6 +86,7 @@ class TargetBroadcaster:
             n, e = n + dn, e + de
         yaw = tr.yaw_rad + (self.rng.normal(0.0, self.heading_noise_rad) if self.heading_noise_rad > 0 else 0.0)
         lat, lon, alt = self._geo.geodetic(float(n), float(e))
+        self._fixes.append(TargetTruth(self.t, np.array([n, e]), yaw, tr.vel_ned_ms, tr.yaw_rate_rads))
         vn, ve = float(tr.vel_ned_ms[0]), float(tr.vel_ned_ms[1])
         t_ms = int(self.t * 1000) & 0xFFFFFFFF
         hdg_cdeg = int(round(math.degrees(yaw) * 100)) % 36000

@@ -357,3 +357,38 @@ def test_fast_geodesy_matches_pymap3d():
         n2, e2, _ = pymap3d.geodetic2ned(lat, lon, alt0, *HOME)
         assert math.hypot(n2 - n, e2 - e) < 1e-3                  # below a millimetre
         assert abs(alt - alt0) < 1e-3
+
+
+def test_target_broadcasts_its_pose_at_1_hz_on_mavlink_and_for_nmea2000():
+    import pymap3d
+    from sitl.nmea2000 import TargetFixDecoder, target_pgns
+    from sitl.target_link import TargetBroadcaster
+    tb = TargetBroadcaster(sysid=100, origin=HOME, period_s=1.0)
+    tb.advance(0.0)
+    tb.advance(30.0)
+    out = tb.pop_outgoing()
+    gpi = [m for m in out if m.get_type() == "GLOBAL_POSITION_INT"]
+    ft = [m for m in out if m.get_type() == "FOLLOW_TARGET"]
+    assert len(gpi) == len(ft) == 31 and len([m for m in out if m.get_type() == "HEARTBEAT"]) == 31
+    # the last fix is where the model says the target is, 0.5 m/s clockwise on the 60 m circle
+    n, e, _ = pymap3d.geodetic2ned(gpi[-1].lat * 1e-7, gpi[-1].lon * 1e-7, 0.0, *HOME)
+    assert math.hypot(n - tb.truth.pos_ned_m[0], e - tb.truth.pos_ned_m[1]) < 0.05
+    assert math.hypot(gpi[-1].vx, gpi[-1].vy) == pytest.approx(50, abs=1)      # cm/s
+    assert ft[-1].est_capabilities == 0b1111 and ft[-1].rates[2] == pytest.approx(0.5 / 60, rel=1e-3)
+    fixes = tb.pop_fixes()
+    assert len(fixes) == 31
+    dec = TargetFixDecoder()
+    got = [dec.feed(f, 30.0) for f in target_pgns(fixes[-1], HOME, sid=1)]
+    fix = [g for g in got if g is not None][-1]
+    assert fix.lat_deg == pytest.approx(gpi[-1].lat * 1e-7, abs=2e-7)
+    assert fix.heading_rad == pytest.approx(fixes[-1].yaw_rad % (2 * math.pi), abs=2e-4)
+
+
+def test_target_dropouts_and_noise():
+    from sitl.target_link import TargetBroadcaster
+    tb = TargetBroadcaster(sysid=100, origin=HOME, period_s=1.0, dropout=0.3, pos_noise_m=1.0,
+                           rng=np.random.default_rng(5))
+    tb.advance(0.0)
+    tb.advance(999.5)
+    assert tb.fixes_sent + tb.fixes_dropped == 1000
+    assert 250 < tb.fixes_dropped < 350
