@@ -220,3 +220,20 @@ def test_cli_rejects_bad_arguments(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_toml_config_builds_the_fleet(tmp_path):
+    from mpf_outer.errors import ConfigError
+    from sitl.cli import endpoints_from_toml
+    f = tmp_path / "sitl.toml"
+    f.write_text('home = [41.185, -8.705, 0.0]\nspeedup = 4.0\n'
+                 '[[vehicles]]\nsysid = 3\nport = 0\nnorth_m = 10.0\neast_m = -5.0\nyaw_deg = 90.0\nframe = "rover"\n'
+                 '[target]\nsysid = 100\nport = 0\nnoise_m = 1.0\n')
+    eps, speedup = endpoints_from_toml(str(f))
+    assert speedup == 4.0 and [e.sysid for e in eps] == [3, 100]
+    v = eps[0].entity
+    assert tuple(v.state.pos_ned_m) == (10.0, -5.0) and v.state.yaw_rad == pytest.approx(np.pi / 2)
+    assert not v.is_boat and eps[1].entity.pos_noise_m == 1.0
+    f.write_text('[[vehicles]]\nsysid = 1\nport = 0\nnorht_m = 3\n')
+    with pytest.raises(ConfigError, match=r"vehicles\[0\]\.norht_m: unknown key"):
+        endpoints_from_toml(str(f))
