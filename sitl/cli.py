@@ -90,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frame", choices=("boat", "rover"), default="boat")
     p.add_argument("--gps-delay", type=float, default=0.0, metavar="S",
                    help="seconds from boot to GPS fix and EKF origin (setpoints are dropped before)")
+    p.add_argument("--gps-noise", type=float, default=0.0, metavar="M",
+                   help="1-sigma noise on reported positions (SIM_GPS_NOISE)")
     p.add_argument("--current", type=lambda s: _floats(s, 2, "--current"), metavar="SPEED,DIR_DEG",
                    help="constant current, m/s and direction it flows towards")
     p.add_argument("--key", metavar="PASSPHRASE", help="MAVLink 2 signing passphrase (SHA-256, as MAVProxy)")
@@ -195,7 +197,8 @@ def build_endpoints(args) -> list[Endpoint]:
     eps = []
     for k in range(args.count):
         lat, lon, alt = pymap3d.ned2geodetic(0.0, k * args.spacing, 0.0, lat0, lon0, alt0)
-        params = Params({"FRAME_CLASS": 2 if args.frame == "boat" else 1, "SIM_GPS_DELAY": args.gps_delay})
+        params = Params({"FRAME_CLASS": 2 if args.frame == "boat" else 1, "SIM_GPS_DELAY": args.gps_delay,
+                         "SIM_GPS_NOISE": args.gps_noise})
         v = RoverVehicle(sysid=args.sysid + k, home=(lat, lon, alt), start=StartPose(0.0, 0.0, math.radians(hdg)),
                          vehicle=VehicleConfig(), current=current, params=params,
                          rng=np.random.default_rng(args.sysid + k))

@@ -16,6 +16,9 @@ SIM_CURR_SPD       0 m/s      0..5         current speed (flowing towards SIM_CU
 SIM_CURR_DIR       0 deg      -360..360    current direction, clockwise from north (towards)
 SIM_GPS_NOISE      0 m        0..50        1-sigma noise on reported positions
 SIM_GPS_DELAY      0 s        0..600       time from boot to GPS fix and EKF origin
+FS_GCS_ENABLE      0          0..1         1: GCS failsafe (HOLD) when GCS heartbeats stop
+FS_GCS_TIMEOUT     5 s        2..120       heartbeat silence that triggers it
+SYSID_MYGCS        255        1..255       system id whose heartbeats count as the GCS
 =================  =========  ===========  ==============================================
 """
 
@@ -47,6 +50,9 @@ SPECS = (
     ParamSpec("SIM_CURR_DIR", 0.0, -360.0, 360.0, REAL32, "current direction (towards), deg"),
     ParamSpec("SIM_GPS_NOISE", 0.0, 0.0, 50.0, REAL32, "position noise 1-sigma, m"),
     ParamSpec("SIM_GPS_DELAY", 0.0, 0.0, 600.0, REAL32, "boot to GPS fix and EKF origin, s"),
+    ParamSpec("FS_GCS_ENABLE", 0, 0, 1, INT8, "GCS failsafe on heartbeat loss"),
+    ParamSpec("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0, REAL32, "GCS heartbeat timeout, s"),
+    ParamSpec("SYSID_MYGCS", 255, 1, 255, INT32, "GCS system id"),
 )
 
 

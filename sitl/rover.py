@@ -160,6 +160,8 @@ class RoverVehicle:
         self._origin_announced = False
         self._cmd = (0.0, 0.0)
         self._geo = LocalGeodetic(self.home)
+        self.failsafe = False
+        self._gcs_seen_t = None
 
     # -- identity ------------------------------------------------------------
     @property
@@ -181,6 +183,8 @@ class RoverVehicle:
         return b
 
     def system_status(self) -> int:
+        if self.failsafe:
+            return M.MAV_STATE_CRITICAL
         return M.MAV_STATE_STANDBY if self.mode == HOLD else M.MAV_STATE_ACTIVE
 
     # -- output --------------------------------------------------------------
@@ -202,6 +206,7 @@ class RoverVehicle:
             next_due = min((d for mid, d in self._next_due.items() if mid in self.intervals), default=t)
             h = min(PHYSICS_STEP_S, t - self.t, max(next_due - self.t, 1e-3))
             self._check_guided_timeout()
+            self._check_gcs_failsafe()
             speed, rate = self._actuator_command()
             self._cmd = (speed, rate)
             cur = self.current.velocity_ned(self.t, self.state.pos_ned_m)
@@ -224,6 +229,15 @@ class RoverVehicle:
             self.counters.guided_timeouts += 1
             self.statustext(M.MAV_SEVERITY_WARNING, f"target not received last {timeout:.1f} secs, stopping")
             self._enter_stop()
+
+    def _check_gcs_failsafe(self) -> None:
+        """ArduPilot's GCS failsafe (FS_GCS_ENABLE): heartbeats from SYSID_MYGCS stop -> HOLD."""
+        if not self.params["FS_GCS_ENABLE"] or self._gcs_seen_t is None or self.failsafe:
+            return
+        if self.t - self._gcs_seen_t > self.params["FS_GCS_TIMEOUT"] and self.mode not in (HOLD,):
+            self.failsafe = True
+            self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe")
+            self.set_mode(HOLD)
 
     def _enter_stop(self) -> None:
         """What GUIDED does with no target: a boat holds position, a rover stops."""
@@ -287,7 +301,11 @@ class RoverVehicle:
         handler(msg, t)
 
     def _on_heartbeat(self, msg, t):
-        pass  # peers' heartbeats need no answer (no GCS failsafe here)
+        if msg.get_srcSystem() == int(self.params["SYSID_MYGCS"]):
+            self._gcs_seen_t = t
+            if self.failsafe:
+                self.failsafe = False
+                self.statustext(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
 
     def _on_set_mode(self, msg, t):
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:

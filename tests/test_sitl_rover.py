@@ -392,3 +392,22 @@ def test_target_dropouts_and_noise():
     tb.advance(999.5)
     assert tb.fixes_sent + tb.fixes_dropped == 1000
     assert 250 < tb.fixes_dropped < 350
+
+
+def test_gcs_failsafe_holds_and_reports_critical():
+    v = vehicle(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=3.0)
+    guided_armed(v)
+    hb = GCS(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+    for k in range(20):
+        v.handle(hb, v.t)
+        v.advance(v.t + 0.5)
+    assert v.mode == GUIDED and not v.failsafe
+    v.pop_outgoing()
+    v.advance(v.t + 4.0)                                    # the GCS goes silent
+    out = v.pop_outgoing()
+    assert v.mode == HOLD and v.failsafe
+    assert "GCS Failsafe" in [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    assert [m for m in out if m.get_type() == "HEARTBEAT"][-1].system_status == M.MAV_STATE_CRITICAL
+    v.handle(hb, v.t)
+    assert not v.failsafe and "GCS Failsafe Cleared" in [m.text for m in v.pop_outgoing()
+                                                           if m.get_type() == "STATUSTEXT"]
