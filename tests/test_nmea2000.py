@@ -15,6 +15,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 import uuid
 from dataclasses import asdict
 from pathlib import Path
@@ -585,3 +586,36 @@ def test_udp_multicast_across_processes_in_a_network_namespace():
     s = DecoderStats(**out["stats"])
     assert s.malformed == s.other_pgn == s.other_source == s.not_available == 0
     assert out["publisher_rc"] is not None
+
+
+def _socketcan_unavailable_reason():
+    import socket as _s
+    if not hasattr(_s, "AF_CAN"):
+        return "this Python has no AF_CAN"
+    try:
+        s = _s.socket(_s.AF_CAN, _s.SOCK_RAW, _s.CAN_RAW)
+        s.close()
+    except OSError as exc:
+        return f"the kernel refuses AF_CAN sockets ({exc}); no vcan/socketcan here"
+    if not os.path.exists("/sys/class/net/vcan0"):
+        return "no vcan0 interface (modprobe vcan; ip link add vcan0 type vcan; ip link set vcan0 up)"
+    return None
+
+
+def test_socketcan_round_trip_where_the_kernel_allows():
+    """The same publisher and decoder on a real socketcan bus (vcan0)."""
+    reason = _socketcan_unavailable_reason()
+    if reason:
+        pytest.skip(f"socketcan: {reason}")
+    import can
+    truth = TargetTruth(3.0, np.array([12.0, -7.0]), 1.0, np.array([0.3, 0.4]), 0.01)
+    with can.Bus(interface="socketcan", channel="vcan0") as rx, Nmea2000Publisher("socketcan", "vcan0") as pub:
+        sent = pub.publish(truth, (41.185, -8.705, 0.0))
+        dec = TargetFixDecoder()
+        fix = None
+        deadline = time.monotonic() + 5.0
+        while fix is None and time.monotonic() < deadline:
+            m = rx.recv(0.5)
+            if m is not None:
+                fix = dec.feed(m, 3.0) or fix
+        assert len(sent) == 4 and fix is not None and fix.heading_rad == pytest.approx(1.0, abs=2e-4)
