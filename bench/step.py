@@ -10,6 +10,12 @@ the machine; the ratios between them do not much.
 
 from __future__ import annotations
 
+import os
+
+# one BLAS thread: the matrices are tiny and spinning BLAS threads distort timings
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
 import argparse
 import statistics
 import time
