@@ -1,0 +1,154 @@
+"""The MAVLink mapping of the outer loop: setpoints out, poses and path variables in.
+
+The only module where MAVLink's wire units (deg*1e7, cdeg, mm, cm/s, us)
+appear; everything it hands back is SI in the fleet's NED frame.
+
+Setpoints, per autopilot profile (the bytes are checked against what each
+autopilot's source accepts, see tests/test_mavlink_adapter.py):
+
+* ArduPilot Rover/Boat: ``SET_POSITION_TARGET_LOCAL_NED`` in
+  ``MAV_FRAME_BODY_NED`` with type mask ``0x05C7`` (use vx, vy, vz and
+  yaw_rate): vx = forward speed, vy = vz = 0, yaw_rate in rad/s, positive
+  clockwise seen from above (NED). Any velocity-ignore bit (3-5) would make
+  Rover ignore the speed and turn in place.
+* PX4 rover (OFFBOARD; PX4 rovers ignore a yaw rate): the commanded heading is
+  integrated from the yaw rate by the caller and the velocity vector is sent
+  in ``MAV_FRAME_LOCAL_NED`` with yaw, type mask ``0x09C7``.
+* ArduSub / 3D: ``SET_ATTITUDE_TARGET`` with body rates (p, q, r) and thrust as
+  the forward speed over the profile's speed scale, attitude ignored.
+
+Neighbour path variables travel in ``DEBUG_VECT`` (common.xml, so they cross
+mavlink-router and autopilot links): ``name = "mpf_gamma"``,
+``time_usec`` = the sender's fleet time in microseconds, ``x + y`` = gamma in
+metres as a float32 pair (x = float32(gamma), y = float32(gamma - x)), which
+keeps gamma to better than 1e-7 m relative -- 0.06 mm at 1e6 m, where one
+float32 alone would only resolve 6 cm -- and ``z`` = gamma_dot (float32).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from .errors import MpfError
+
+ROVER_TYPE_MASK = 0x05C7          # ignore position, acceleration, yaw; use velocity and yaw rate
+PX4_ROVER_TYPE_MASK = 0x09C7      # ignore position, acceleration, yaw rate; use velocity and yaw
+ATTITUDE_RATES_TYPE_MASK = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+NEIGHBOUR_NAME = b"mpf_gamma"
+
+PROFILES = ("ardupilot_rover", "ardusub", "px4_rover")
+
+
+class SetpointError(MpfError, ValueError):
+    """A setpoint that must not go on the wire (non-finite or outside its limits)."""
+
+
+def profile_for(autopilot: int, mav_type: int) -> str | None:
+    """The profile a HEARTBEAT's autopilot and type call for, or None when we have none."""
+    if autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if mav_type in (M.MAV_TYPE_GROUND_ROVER, M.MAV_TYPE_SURFACE_BOAT):
+            return "ardupilot_rover"
+        if mav_type == M.MAV_TYPE_SUBMARINE:
+            return "ardusub"
+    if autopilot == M.MAV_AUTOPILOT_PX4 and mav_type in (M.MAV_TYPE_GROUND_ROVER, M.MAV_TYPE_SURFACE_BOAT):
+        return "px4_rover"
+    return None
+
+
+def _check(speed_ms: float, rates, limits) -> None:
+    vals = (speed_ms, *rates)
+    if not all(math.isfinite(v) for v in vals):
+        raise SetpointError(f"non-finite setpoint {vals}")
+    tol = 1e-9
+    if limits is not None:
+        if not limits.speed_min_ms - tol <= speed_ms <= limits.speed_max_ms + tol:
+            raise SetpointError(f"speed {speed_ms} outside [{limits.speed_min_ms}, {limits.speed_max_ms}]")
+        if any(abs(r) > limits.rate_max_rads + tol for r in rates):
+            raise SetpointError(f"rates {rates} outside +-{limits.rate_max_rads}")
+
+
+def rover_setpoint(speed_ms: float, yaw_rate_rads: float, time_boot_ms: int, target_system: int,
+                   target_component: int = 1, limits=None):
+    """ArduPilot Rover/Boat: forward speed and yaw rate in BODY_NED, mask 0x05C7, vy = vz = 0."""
+    _check(speed_ms, (yaw_rate_rads,), limits)
+    return M.MAVLink_set_position_target_local_ned_message(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, M.MAV_FRAME_BODY_NED, ROVER_TYPE_MASK,
+        0.0, 0.0, 0.0, float(speed_ms), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw_rate_rads))
+
+
+def px4_rover_setpoint(speed_ms: float, heading_rad: float, time_boot_ms: int, target_system: int,
+                       target_component: int = 1, limits=None):
+    """PX4 rover: the velocity vector along the commanded heading in LOCAL_NED, with that yaw."""
+    _check(speed_ms, (0.0,), limits)
+    if not math.isfinite(heading_rad):
+        raise SetpointError(f"non-finite heading {heading_rad}")
+    return M.MAVLink_set_position_target_local_ned_message(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, M.MAV_FRAME_LOCAL_NED,
+        PX4_ROVER_TYPE_MASK, 0.0, 0.0, 0.0, float(speed_ms * math.cos(heading_rad)),
+        float(speed_ms * math.sin(heading_rad)), 0.0, 0.0, 0.0, 0.0, float(math.remainder(heading_rad, 2 * math.pi)),
+        0.0)
+
+
+def attitude_rates_setpoint(speed_ms: float, rates_rads, speed_scale_ms: float, time_boot_ms: int,
+                            target_system: int, target_component: int = 1, limits=None):
+    """ArduSub / 3D: body rates (p, q, r) and thrust = speed / speed_scale in [-1, 1], attitude ignored."""
+    rates = tuple(float(r) for r in rates_rads)
+    if len(rates) != 3:
+        raise SetpointError(f"3 body rates needed, got {rates}")
+    _check(speed_ms, rates, limits)
+    if not speed_scale_ms > 0:
+        raise SetpointError("speed_scale_ms must be > 0")
+    thrust = min(max(speed_ms / speed_scale_ms, -1.0), 1.0)
+    return M.MAVLink_set_attitude_target_message(int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component,
+                                                 ATTITUDE_RATES_TYPE_MASK, [1.0, 0.0, 0.0, 0.0], *rates, thrust)
+
+
+@dataclass(frozen=True)
+class PoseFix:
+    """A position fix in the fleet's NED frame; ``t_s`` is the sender's stamp in seconds."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_ms: np.ndarray
+    heading_rad: float | None
+
+
+def pose_from_global_position_int(msg, origin: tuple) -> PoseFix | None:
+    """GLOBAL_POSITION_INT -> NED at the fleet origin (pymap3d, on every message); None if unusable.
+
+    lat = lon = 0 (no fix), out-of-range coordinates and non-finite values are
+    rejected; hdg = 65535 (unknown) gives ``heading_rad = None``.
+    """
+    lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+    if (msg.lat == 0 and msg.lon == 0) or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        return None
+    n, e, d = pymap3d.geodetic2ned(lat, lon, msg.alt * 1e-3, *origin)
+    if not all(math.isfinite(v) for v in (n, e, d)):
+        return None
+    heading = None if msg.hdg == 65535 else math.radians(msg.hdg * 0.01)
+    return PoseFix(msg.time_boot_ms * 1e-3, np.array([n, e, d]),
+                   np.array([msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01]), heading)
+
+
+def neighbour_message(gamma_m: float, gamma_rate_ms: float, t_fleet_s: float):
+    """DEBUG_VECT carrying a path variable to better than 1e-7 relative (see the module docstring)."""
+    if not (math.isfinite(gamma_m) and math.isfinite(gamma_rate_ms) and math.isfinite(t_fleet_s)) or t_fleet_s < 0:
+        raise SetpointError(f"non-finite neighbour value {(gamma_m, gamma_rate_ms, t_fleet_s)}")
+    hi = float(np.float32(gamma_m))
+    lo = float(np.float32(gamma_m - hi))
+    return M.MAVLink_debug_vect_message(NEIGHBOUR_NAME, int(round(t_fleet_s * 1e6)), hi, lo, float(gamma_rate_ms))
+
+
+def neighbour_from_message(msg) -> tuple[float, float, float] | None:
+    """(gamma_m, gamma_rate_ms, t_fleet_s) from a DEBUG_VECT, or None if it is not ours or not finite."""
+    name = msg.name if isinstance(msg.name, bytes) else msg.name.encode()
+    if name.rstrip(b"\0") != NEIGHBOUR_NAME:
+        return None
+    gamma = float(msg.x) + float(msg.y)
+    vals = (gamma, float(msg.z), msg.time_usec * 1e-6)
+    return vals if all(math.isfinite(v) for v in vals) else None
