@@ -109,8 +109,10 @@ def test_neighbour_encoding_keeps_gamma_to_a_tenth_of_a_millimetre_at_1e6_m(gamm
 
 
 def test_one_float32_alone_would_not_do():
-    gamma = 999999.123456
-    assert abs(float(np.float32(gamma)) - gamma) > 0.01      # why gamma travels as a float32 pair
+    gamma = 999999.09                     # float32 steps are 1/16 m up here
+    assert abs(float(np.float32(gamma)) - gamma) > 0.02       # why gamma travels as a float32 pair
+    g, _, _ = ma.neighbour_from_message(wire(ma.neighbour_message(gamma, 1.0, 0.0)))
+    assert abs(g - gamma) < 1e-6
 
 
 def test_neighbour_decoding_ignores_others_and_rejects_bad_values():
