@@ -32,12 +32,12 @@ import time
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from mpf_outer.estimator import EstimatorConfig, TargetEstimator  # noqa: E402
-from mpf_outer.geometry import wrap_pi  # noqa: E402
+from mpf_outer.estimator import EstimatorConfig, TargetEstimator
+from mpf_outer.geometry import wrap_pi
 
 T_END_S = 1200.0
 T_TRANSIENT_S = 300.0
@@ -55,8 +55,12 @@ def _profile(name: str):
     if name == "crab":
         return (lambda t: np.full_like(t, 0.5)), (lambda t: np.full_like(t, r_circle)), math.radians(10.0)
     if name == "manoeuvre":
-        speed = lambda t: 0.5 + 0.5 * np.clip((t - 700.0) / 20.0, 0.0, 1.0)  # noqa: E731
-        rate = lambda t: np.where((t >= 400.0) & (t < 460.0), 0.05, 0.0)  # noqa: E731
+        def speed(t):
+            return 0.5 + 0.5 * np.clip((t - 700.0) / 20.0, 0.0, 1.0)
+
+        def rate(t):
+            return np.where((t >= 400.0) & (t < 460.0), 0.05, 0.0)
+
         return speed, rate, 0.0
     raise ValueError(name)
 

@@ -128,7 +128,9 @@ class ControllerConfig:
         eps = self.epsilon_m
         if n == 3 and len(tuple(eps)) == 2:
             eps = (*tuple(eps), 0.0)
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass
+        def set_(k, v):  # the dataclass is frozen: write through object
+            object.__setattr__(self, k, v)
+
         set_("epsilon_m", _vector("controller.epsilon_m", eps, n))
         for name in ("kp", "k1", "k2"):
             v = getattr(self, name)

@@ -17,6 +17,7 @@ north (a current with ``direction_deg = 90`` sets a vehicle drifting east).
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Optional, Protocol
@@ -121,11 +122,12 @@ class SlowlyVaryingCurrent:
                     mean[2] if len(mean) == 3 else 0.0, pos_ned_m)
 
 
-class SpatialCurrent:
+class SpatialCurrent(ABC):
     """Base of the steady, space-varying fields (:class:`ShearCurrent`, :class:`VortexCurrent`)."""
 
-    def velocity_ned(self, t: float, pos_ned_m) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def velocity_ned(self, t: float, pos_ned_m) -> np.ndarray:
+        """The current at ``pos_ned_m`` (steady: independent of ``t``)."""
 
 
 @dataclass(frozen=True)

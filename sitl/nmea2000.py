@@ -362,7 +362,7 @@ class TargetFixDecoder:
             raise _Drop("malformed")
         try:
             decoded = self._codec.decode(msg)
-        except Exception:  # noqa: BLE001 - whatever the codec does with garbage, never raise
+        except Exception:  # whatever the codec does with garbage, never raise
             decoded = None
         if decoded is None or decoded.PGN != pgn:
             raise _Drop("malformed")

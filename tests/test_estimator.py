@@ -77,7 +77,9 @@ def errors_at_10hz(est, truth, fixes, t_from):
             ev.append(np.linalg.norm(e.vel_ned_ms - truth.vel(t)))
             ep.append(np.linalg.norm(e.pos_ned_m - truth.pos(t)))
             ey.append(wrap_pi(e.yaw_rad - truth.yaw(t)))
-    rms = lambda a: math.sqrt(float(np.mean(np.square(a))))  # noqa: E731
+    def rms(a):
+        return math.sqrt(float(np.mean(np.square(a))))
+
     return rms(ev), rms(ep), rms(ey), max(np.abs(ey))
 
 
@@ -433,6 +435,6 @@ def test_config_defaults_are_valid_and_frozen():
     cfg = EstimatorConfig()
     assert cfg.model == "imm" and cfg.max_consecutive_rejects == 3
     with pytest.raises(AttributeError):
-        cfg.timeout_s = 1.0  # type: ignore[misc]
+        cfg.timeout_s = 1.0  # frozen: must raise
     with pytest.raises(ConfigError, match="EstimatorConfig"):
-        TargetEstimator({"timeout_s": 5.0})  # type: ignore[arg-type]
+        TargetEstimator({"timeout_s": 5.0})  # not a config: must raise

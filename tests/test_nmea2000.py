@@ -541,7 +541,7 @@ def _netns_unavailable():
         if shutil.which(tool) is None:
             return f"{tool!r} not found"
     try:
-        import msgpack  # noqa: F401 - python-can's udp_multicast needs it
+        import msgpack  # python-can's udp_multicast needs it: skip without
     except ImportError:
         return "msgpack is not installed (python-can's udp_multicast needs it)"
     probe = subprocess.run(["unshare", "-n", "bash", "-c", NETNS_SETUP + "true"],
