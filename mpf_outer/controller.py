@@ -143,16 +143,25 @@ class CmpfController:
         pos = np.asarray(pos_ned_m, dtype=float)
         R = np.asarray(R, dtype=float)
         if not (math.isfinite(t) and pos.shape == (n,) and R.shape == (n, n)
-                and np.isfinite(pos).all() and np.isfinite(R).all()):
+                and math.isfinite(float(pos.sum()) + float(R.sum()))):
             self.invalid_inputs += 1
             return self._stop(t, "invalid_input")
         if target is None:
             self._t_prev = None  # the next valid step starts afresh
             return self._stop(t, "no_target")
-        p_t, R_t, v_t, w_t = self._lift_target(target)
-        if p_t is None:
-            self.invalid_inputs += 1
-            return self._stop(t, "invalid_input")
+        if self._planar:
+            p_t = R_t = v_t = w_t = None
+            tp, tv = target.pos_ned_m, target.vel_ned_ms
+            if not (len(tp) == 2 and len(tv) == 2 and math.isfinite(
+                    float(tp[0]) + float(tp[1]) + float(tv[0]) + float(tv[1])
+                    + float(target.yaw_rad) + float(target.yaw_rate_rads))):
+                self.invalid_inputs += 1
+                return self._stop(t, "invalid_input")
+        else:
+            p_t, R_t, v_t, w_t = self._lift_target(target)
+            if p_t is None:
+                self.invalid_inputs += 1
+                return self._stop(t, "invalid_input")
 
         # 1-2. integrate gamma (6) and the observers (15)-(16) over the last step.
         dt = 0.0 if self._t_prev is None else t - self._t_prev

@@ -68,19 +68,17 @@ class SecondOrderAxis:
             M[2:4, 4:6] = np.eye(2)
             E = expm(M * dt)
             phi, gam, lam = E[:2, :2], E[:2, 2:4], E[:2, 4:6] / dt
-            self._m = (phi, gam, lam)
+            self._m = tuple(float(v) for v in (*phi.ravel(), *gam.ravel(), *lam.ravel()))
             self._dt = dt
         return self._m
 
     def step(self, y_hat: float, d_hat: float, y0: float, y1: float, rate: float, dt: float) -> tuple[float, float]:
         """Advance over dt with the measurement going from y0 to y1 and the known rate held."""
-        phi, gam, lam = self._matrices(dt)
-        u0 = (rate + self.k1 * y0, self.k2 * y0)
-        du = (self.k1 * (y1 - y0), self.k2 * (y1 - y0))
-        return (phi[0, 0] * y_hat + phi[0, 1] * d_hat + gam[0, 0] * u0[0] + gam[0, 1] * u0[1]
-                + lam[0, 0] * du[0] + lam[0, 1] * du[1],
-                phi[1, 0] * y_hat + phi[1, 1] * d_hat + gam[1, 0] * u0[0] + gam[1, 1] * u0[1]
-                + lam[1, 0] * du[0] + lam[1, 1] * du[1])
+        p00, p01, p10, p11, g00, g01, g10, g11, l00, l01, l10, l11 = self._matrices(dt)
+        u0, u1 = rate + self.k1 * y0, self.k2 * y0           # b at the start of the step
+        du0, du1 = self.k1 * (y1 - y0), self.k2 * (y1 - y0)  # and its change over the step
+        return (p00 * y_hat + p01 * d_hat + g00 * u0 + g01 * u1 + l00 * du0 + l01 * du1,
+                p10 * y_hat + p11 * d_hat + g10 * u0 + g11 * u1 + l10 * du0 + l11 * du1)
 
 
 def _vee(S: np.ndarray) -> np.ndarray:
