@@ -1,0 +1,114 @@
+"""The node's logic against the SITL vehicle and target, in memory (no sockets):
+engage sequence, operator mode switches, and convergence to the moving path."""
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from mpf_outer.config import ControllerConfig
+from mpf_outer.controller import CmpfController
+from mpf_outer.estimator import EstimatorConfig, TargetEstimator
+from mpf_outer.node import NodeConfig, NodeCore
+from mpf_outer.paths import Circle
+from sitl.params import Params
+from sitl.rover import GUIDED, HOLD, RoverVehicle, StartPose
+from sitl.target import CircleTarget
+from sitl.target_link import TargetBroadcaster
+
+ORIGIN = (41.185, -8.705, 0.0)
+
+
+class Wire:
+    """Messages cross as bytes, so source ids and field types are the real ones."""
+
+    def __init__(self, sysid, compid):
+        self.enc = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.dec = M.MAVLink(None)
+
+    def __call__(self, msgs):
+        return [self.dec.decode(bytearray(m.pack(self.enc))) for m in msgs]
+
+
+class Loop:
+    def __init__(self, auto_engage=False):
+        self.vehicle = RoverVehicle(sysid=1, home=ORIGIN, start=StartPose(-30.0, -20.0, 0.5), params=Params())
+        self.target = TargetBroadcaster(sysid=100, origin=ORIGIN, model=CircleTarget(center_ned_m=(0.0, 60.0)))
+        ctrl = CmpfController(ControllerConfig(rho_ms=0.2, observer=True), Circle(radius_m=25.0))
+        cfg = NodeConfig(vehicle_sysid=1, target_sysid=100, origin=ORIGIN, auto_engage=auto_engage)
+        self.node = NodeCore(cfg, ctrl, TargetEstimator(EstimatorConfig(pos_noise_m=0.1,
+                                                                        heading_noise_rad=math.radians(0.1))))
+        self.w_vehicle, self.w_target, self.w_node = Wire(1, 1), Wire(100, 1), Wire(1, 191)
+        self.t = 0.0
+        self.to_vehicle = []   # what the node sent, with times
+
+    def run(self, seconds, dt=0.02):
+        for _ in range(int(round(seconds / dt))):
+            self.t += dt
+            self.vehicle.advance(self.t)
+            self.target.advance(self.t)
+            for m in self.w_vehicle(self.vehicle.pop_outgoing()) + self.w_target(self.target.pop_outgoing()):
+                self.node.handle(m, self.t)
+            self.node.poll(self.t)
+            for m in self.w_node(self.node.pop_outgoing()):
+                self.to_vehicle.append((self.t, m))
+                self.vehicle.handle(m, self.t)
+
+    def setpoints_since(self, t0):
+        return [(t, m) for t, m in self.to_vehicle if t > t0 and m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+
+def test_waits_for_the_operator_then_follows_the_moving_path():
+    lp = Loop()
+    lp.run(20.0)
+    assert lp.node.state == "wait_guided" and lp.setpoints_since(0.0) == []
+    hb = [m for _, m in lp.to_vehicle if m.get_type() == "HEARTBEAT"]
+    assert hb and hb[0].type == M.MAV_TYPE_ONBOARD_CONTROLLER and hb[0].get_srcComponent() == 191
+    assert len(hb) == pytest.approx(20, abs=1)
+    intervals = [m for _, m in lp.to_vehicle if m.get_type() == "COMMAND_LONG"
+                 and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert {m.param1 for m in intervals} == {M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE}
+    lp.vehicle.set_mode(GUIDED)                 # the operator
+    lp.vehicle.armed = True
+    lp.run(300.0)
+    assert lp.node.state == "engaged"
+    sps = lp.setpoints_since(250.0)
+    rate = len(sps) / 70.0
+    assert rate == pytest.approx(10.0, abs=0.3)                 # the control rate
+    assert all(m.type_mask == 0x05C7 and m.coordinate_frame == M.MAV_FRAME_BODY_NED for _, m in sps)
+    assert lp.vehicle.counters.setpoints_applied > 2500 and lp.vehicle.counters.guided_timeouts == 0
+    # converged: the nose point sits on its circle around the moving target
+    tgt = lp.target.truth
+    R_t = np.array([[math.cos(tgt.yaw_rad), -math.sin(tgt.yaw_rad)], [math.sin(tgt.yaw_rad), math.cos(tgt.yaw_rad)]])
+    p_d = tgt.pos_ned_m + R_t @ Circle(radius_m=25.0).position(lp.node.controller.gamma)
+    st = lp.vehicle.state
+    nose = st.pos_ned_m + st.R[:, 0] * 1.0
+    assert np.linalg.norm(nose - p_d) < 0.5
+
+
+def test_operator_mode_switch_stops_within_one_period_and_resumes():
+    lp = Loop()
+    lp.run(5.0)
+    lp.vehicle.set_mode(GUIDED)
+    lp.vehicle.armed = True
+    lp.run(60.0)
+    assert lp.node.state == "engaged"
+    t_switch = lp.t
+    lp.vehicle.set_mode(HOLD)                  # the operator takes over
+    lp.run(10.0)
+    late = [t for t, _ in lp.setpoints_since(t_switch) if t > t_switch + 0.1 + 1e-6]
+    assert late == []                          # nothing after one control period
+    assert lp.node.state == "wait_guided" and any("left GUIDED" in s for s in lp.node.log)
+    lp.vehicle.set_mode(GUIDED)
+    lp.run(10.0)
+    assert lp.node.state == "engaged" and lp.node.stats.engagements == 2
+    assert len(lp.setpoints_since(lp.t - 5.0)) == pytest.approx(50, abs=2)
+
+
+def test_auto_engage_sets_guided_and_arms_with_acks():
+    lp = Loop(auto_engage=True)
+    lp.run(10.0)
+    cmds = [m.command for _, m in lp.to_vehicle if m.get_type() == "COMMAND_LONG"]
+    assert M.MAV_CMD_DO_SET_MODE in cmds and M.MAV_CMD_COMPONENT_ARM_DISARM in cmds
+    assert lp.vehicle.mode == GUIDED and lp.vehicle.armed and lp.node.state == "engaged"
