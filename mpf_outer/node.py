@@ -27,6 +27,7 @@ these and the CLI are still to come.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +40,23 @@ from .estimator import TargetEstimator
 GUIDED_ROVER = 15
 NODE_COMPID = M.MAV_COMP_ID_ONBOARD_COMPUTER
 STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1), (M.MAVLINK_MSG_ID_ATTITUDE, 0.1))
+
+
+class StampMapper:
+    """Maps a sender's timestamps onto the node's clock, de-jittered.
+
+    The offset is the smallest ``t_rx - t_sent`` seen over the last ``window``
+    messages: the least-delayed message is the best estimate of the clock
+    offset, and network jitter only ever adds delay. A sender that restarts
+    (its clock jumps back) is re-learnt within one window.
+    """
+
+    def __init__(self, window: int = 30):
+        self._offsets = deque(maxlen=window)
+
+    def __call__(self, t_sent: float, t_rx: float) -> float:
+        self._offsets.append(t_rx - t_sent)
+        return t_sent + min(self._offsets)
 
 
 @dataclass(frozen=True)
@@ -86,6 +104,13 @@ class NodeCore:
         self._streams_requested = False
         self._pending_cmd = None            # (command, params, t_sent)
         self.log: list = []                 # STATUSTEXT history, for tests and the operator log
+        self.errors = deque(maxlen=2000)    # (t, ||e||) of the last setpoints, by the estimate
+        self._target_clock = StampMapper()
+
+    @property
+    def next_due(self) -> float:
+        """The next instant :meth:`poll` has something to do (the shell may sleep until then)."""
+        return min(self._next_hb, self._next_ctrl if self.state == "engaged" else self._next_hb)
 
     # -- output ---------------------------------------------------------------
     def pop_outgoing(self) -> list:
@@ -115,9 +140,10 @@ class NodeCore:
             self._from_vehicle(kind, msg, t)
         elif src == c.target_sysid and kind == "GLOBAL_POSITION_INT":
             fix = ma.pose_from_global_position_int(msg, c.origin)
-            heading = None if fix is None else fix.heading_rad
-            if fix is not None and self.estimator.update(fix.t_s, fix.pos_ned_m[:2], heading):
-                self.stats.target_fixes += 1
+            if fix is not None:
+                t_fix = self._target_clock(fix.t_s, t)      # the target's boot time -> our clock
+                if self.estimator.update(t_fix, fix.pos_ned_m[:2], fix.heading_rad):
+                    self.stats.target_fixes += 1
         elif src in c.neighbours and kind == "DEBUG_VECT":
             val = ma.neighbour_from_message(msg)
             if val is not None and self.controller.receive_neighbour(src, *val):
@@ -205,6 +231,8 @@ class NodeCore:
         _, pos, yaw = self.pose
         c, s = math.cos(yaw), math.sin(yaw)
         sp = self.controller.step(t, pos, np.array([[c, -s], [s, c]]), target)
+        if sp.e_body_m:
+            self.errors.append((t, math.hypot(*sp.e_body_m)))
         try:
             msg = ma.rover_setpoint(sp.speed_ms, sp.yaw_rate_rads, int(t * 1000), self.config.vehicle_sysid,
                                     limits=self.controller.config.limits)

@@ -112,3 +112,15 @@ def test_auto_engage_sets_guided_and_arms_with_acks():
     cmds = [m.command for _, m in lp.to_vehicle if m.get_type() == "COMMAND_LONG"]
     assert M.MAV_CMD_DO_SET_MODE in cmds and M.MAV_CMD_COMPONENT_ARM_DISARM in cmds
     assert lp.vehicle.mode == GUIDED and lp.vehicle.armed and lp.node.state == "engaged"
+
+
+def test_stamp_mapper_takes_the_least_delayed_offset():
+    from mpf_outer.node import StampMapper
+    rng = np.random.default_rng(2)
+    m = StampMapper(window=30)
+    offset = 1234.5                            # the sender booted 1234.5 s after us
+    for k in range(100):
+        t_sent = float(k)
+        t_rx = t_sent + offset + 0.05 + rng.exponential(0.2)   # latency with jitter
+        mapped = m(t_sent, t_rx)
+    assert mapped == pytest.approx(t_sent + offset + 0.05, abs=0.02)

@@ -1,0 +1,65 @@
+"""Loopback end to end over UDP on 127.0.0.1: mpf-sitl (vehicle + target) and
+mpf-outer as separate processes at a 10x speed-up; the node engages by itself
+and the vehicle converges to its circle around the moving target."""
+
+import re
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+
+def _free_pair():
+    for _ in range(50):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        p = s.getsockname()[1]
+        s.close()
+        t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            t.bind(("127.0.0.1", p + 1))
+            return p
+        except OSError:
+            continue
+        finally:
+            t.close()
+    raise RuntimeError("no free pair of UDP ports")
+
+
+def test_node_drives_the_sitl_onto_its_moving_path():
+    port = _free_pair()
+    speedup, duration = 10.0, 300.0
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--port", str(port), "--target", "--speedup",
+                             str(speedup), "--duration", str(duration + 60)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    node = None
+    try:
+        assert "vehicle" in sitl.stdout.readline() and "target" in sitl.stdout.readline()
+        node = subprocess.Popen([sys.executable, "-m", "mpf_outer.run", "run",
+                                 "--connect", f"udpout:127.0.0.1:{port}",
+                                 "--target-connect", f"udpout:127.0.0.1:{port + 1}",
+                                 "--sysid", "1", "--target-sysid", "100", "--origin", "41.185,-8.705,0",
+                                 "--auto-engage", "--speedup", str(speedup), "--duration", str(duration)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        out, _ = node.communicate(timeout=duration / speedup + 60)
+        assert node.returncode == 0, out
+        assert "engaged" in out
+        m = re.search(r"setpoints sent (\d+), refused (\d+), target fixes (\d+), max MPF error .* ([\d.]+) m", out)
+        assert m, out
+        sent, refused, fixes, err = int(m[1]), int(m[2]), int(m[3]), float(m[4])
+        assert refused == 0 and fixes > 0.9 * duration
+        assert sent > 0.8 * 10 * duration          # close to 10 Hz of node time
+        assert err < 1.5                           # the in-process simulation's noise-free figure is ~0.02 m
+    finally:
+        for p in (node, sitl):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        if sitl.stdout:
+            sitl.stdout.close()
