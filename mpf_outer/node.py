@@ -35,9 +35,11 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from . import mavlink_adapter as ma
 from .controller import CmpfController, TargetInput
+from .errors import ConfigError
 from .estimator import TargetEstimator
 
-GUIDED_ROVER = 15
+GUIDED_ROVER, LOITER_ROVER = 15, 5
+STATE_CODES = {"wait_heartbeat": 0, "wait_position": 1, "wait_guided": 2, "engaged": 3}
 NODE_COMPID = M.MAV_COMP_ID_ONBOARD_COMPUTER
 STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1), (M.MAVLINK_MSG_ID_ATTITUDE, 0.1))
 
@@ -70,6 +72,19 @@ class NodeConfig:
     telemetry_timeout_s: float = 1.0       # own pose older than this: stop streaming
     auto_engage: bool = False
     command_retry_s: float = 1.0
+    target_lost_action: str = "hold"       # "hold": zero-speed setpoints; "loiter": switch the vehicle to LOITER
+    operator_period_s: float = 1.0         # NAMED_VALUE_FLOAT values for the ground station
+
+    def __post_init__(self):
+        if self.target_lost_action not in ("hold", "loiter"):
+            raise ConfigError(f"node.target_lost_action: 'hold' or 'loiter', got {self.target_lost_action!r}")
+        for name in ("control_rate_hz", "neighbour_period_s", "telemetry_timeout_s", "command_retry_s",
+                     "operator_period_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"node.{name}: must be > 0, got {v!r}")
+        if self.control_rate_hz < 2.0:
+            raise ConfigError(f"node.control_rate_hz: must be >= 2 Hz, got {self.control_rate_hz}")
 
 
 @dataclass
@@ -106,6 +121,8 @@ class NodeCore:
         self.log: list = []                 # STATUSTEXT history, for tests and the operator log
         self.errors = deque(maxlen=2000)    # (t, ||e||) of the last setpoints, by the estimate
         self._target_clock = StampMapper()
+        self.target_lost = False
+        self._next_op = 0.0
 
     @property
     def next_due(self) -> float:
@@ -221,12 +238,29 @@ class NodeCore:
         if t + 1e-9 >= self._next_ctrl:
             self._next_ctrl = max(self._next_ctrl + 1.0 / c.control_rate_hz, t)
             self._control(t)
+        if t + 1e-9 >= self._next_op:
+            self._next_op = t + c.operator_period_s
+            t_ms = int(t * 1000) & 0xFFFFFFFF
+            err = self.errors[-1][1] if self.errors else float("nan")
+            for name, value in ((b"mpf_err", err), (b"mpf_gamma", self.controller.gamma),
+                                (b"mpf_state", float(STATE_CODES[self.state]))):
+                if math.isfinite(value):
+                    self._out.append(M.MAVLink_named_value_float_message(t_ms, name, float(value)))
         if c.neighbours and t + 1e-9 >= self._next_nb:
             self._next_nb = t + c.neighbour_period_s
             self._out.append(ma.neighbour_message(self.controller.gamma, self.controller._gamma_dot, t))
 
     def _control(self, t: float) -> None:
         est = self.estimator.estimate(t)
+        if (est is None) != self.target_lost:
+            self.target_lost = est is None
+            if self.target_lost:
+                self._say(f"mpf: target lost: {self.config.target_lost_action}", M.MAV_SEVERITY_WARNING)
+                if self.config.target_lost_action == "loiter":
+                    self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER_ROVER, t=t)
+                    return
+            else:
+                self._say("mpf: target back: following")
         target = None if est is None else TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
         _, pos, yaw = self.pose
         c, s = math.cos(yaw), math.sin(yaw)

@@ -124,3 +124,61 @@ def test_stamp_mapper_takes_the_least_delayed_offset():
         t_rx = t_sent + offset + 0.05 + rng.exponential(0.2)   # latency with jitter
         mapped = m(t_sent, t_rx)
     assert mapped == pytest.approx(t_sent + offset + 0.05, abs=0.02)
+
+
+class SilentTarget:
+    """Wraps the broadcaster: from ``t_off`` on, the target sends nothing."""
+
+    def __init__(self, inner, t_off, t_on=float("inf")):
+        self.inner, self.t_off, self.t_on = inner, t_off, t_on
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def pop_outgoing(self):
+        out = self.inner.pop_outgoing()
+        return [] if self.t_off <= self.inner.t < self.t_on else out
+
+
+@pytest.mark.parametrize("action", ["hold", "loiter"])
+def test_target_lost_failsafe(action):
+    lp = Loop()
+    lp.node = NodeCore(NodeConfig(vehicle_sysid=1, target_sysid=100, origin=ORIGIN, target_lost_action=action),
+                       lp.node.controller, lp.node.estimator)
+    lp.target = SilentTarget(lp.target, t_off=60.0, t_on=90.0)
+    lp.vehicle.set_mode(GUIDED)
+    lp.vehicle.armed = True
+    lp.run(80.0)
+    assert any("target lost" in s for s in lp.node.log)
+    if action == "hold":
+        sps = [m for t, m in lp.setpoints_since(70.0)]
+        assert sps and all(m.vx == 0.0 and m.yaw_rate == 0.0 for m in sps)   # zero-speed setpoints
+        assert lp.vehicle.mode == GUIDED
+    else:
+        assert lp.vehicle.mode == 5                                             # LOITER, by the node's command
+    lp.run(20.0)
+    if action == "hold":
+        assert any("target back" in s for s in lp.node.log)
+        assert max(m.vx for t, m in lp.setpoints_since(95.0)) > 0.3
+
+
+def test_operator_values_for_the_ground_station():
+    lp = Loop()
+    lp.vehicle.set_mode(GUIDED)
+    lp.vehicle.armed = True
+    lp.run(30.0)
+    named = [m for t, m in lp.to_vehicle if m.get_type() == "NAMED_VALUE_FLOAT" and t > 20.0]
+    names = {m.name for m in named}
+    assert names == {"mpf_err", "mpf_gamma", "mpf_state"}
+    assert len([m for m in named if m.name == "mpf_state"]) == pytest.approx(10, abs=1)   # 1 Hz
+    assert all(m.value == 3.0 for m in named if m.name == "mpf_state")                    # engaged
+    texts = [m.text for t, m in lp.to_vehicle if m.get_type() == "STATUSTEXT"]
+    assert any(t.startswith("mpf: engaged") for t in texts)
+
+
+def test_node_config_validation():
+    from mpf_outer.errors import ConfigError
+    with pytest.raises(ConfigError, match="target_lost_action"):
+        NodeConfig(vehicle_sysid=1, target_sysid=100, origin=ORIGIN, target_lost_action="panic")
+    with pytest.raises(ConfigError, match="control_rate_hz"):
+        NodeConfig(vehicle_sysid=1, target_sysid=100, origin=ORIGIN, control_rate_hz=1.0)
