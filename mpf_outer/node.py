@@ -123,6 +123,7 @@ class NodeCore:
         self._target_clock = StampMapper()
         self.target_lost = False
         self._next_op = 0.0
+        self.last_setpoint = None
 
     @property
     def next_due(self) -> float:
@@ -265,6 +266,7 @@ class NodeCore:
         _, pos, yaw = self.pose
         c, s = math.cos(yaw), math.sin(yaw)
         sp = self.controller.step(t, pos, np.array([[c, -s], [s, c]]), target)
+        self.last_setpoint = sp
         if sp.e_body_m:
             self.errors.append((t, math.hypot(*sp.e_body_m)))
         try:

@@ -37,6 +37,34 @@ def _floats(text: str, n: int, what: str) -> list[float]:
     return vals
 
 
+CSV_FIELDS = ("t_s", "state", "mode", "speed_cmd_ms", "yaw_rate_cmd_rads", "law_speed_ms", "law_yaw_rate_rads",
+              "e_x_m", "e_y_m", "gamma_m", "gamma_dot_ms", "v_r_ms", "g_e_ms", "g_w_ms",
+              "d_v_hat_n_ms", "d_v_hat_e_ms", "d_w_hat_rads", "saturated")
+
+
+class TlogWriter:
+    """A MAVLink .tlog: each frame after its 8-byte big-endian Unix time in microseconds (as MAVProxy writes)."""
+
+    def __init__(self, path: str):
+        self._fh = open(path, "wb")
+
+    def write(self, frame: bytes) -> None:
+        self._fh.write(int(time.time() * 1e6).to_bytes(8, "big") + bytes(frame))
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _csv_row(t: float, node) -> list:
+    sp = node.last_setpoint
+    e = sp.e_body_m or (float("nan"),) * 2
+    d_v = sp.d_v_hat_ned_ms or (float("nan"),) * 2
+    d_w = sp.d_w_hat_rads or (float("nan"),)
+    return [f"{t:.3f}", node.state, sp.mode, sp.speed_ms, sp.yaw_rate_rads, sp.law_speed_ms,
+            (sp.law_rates_rads or (float("nan"),))[-1], e[0], e[1], sp.gamma, sp.gamma_dot, sp.v_r, sp.g_e,
+            sp.g_w, d_v[0], d_v[1], d_w[-1], int(sp.saturated)]
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mpf-outer", description="CMPF outer loop for one vehicle over MAVLink")
     sub = p.add_subparsers(dest="command", required=True)
@@ -53,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--speedup", type=float, default=1.0, help="the SITL's speed-up (node clock), 1 on hardware")
     r.add_argument("--duration", type=float, default=None, help="stop after S seconds of node time")
     r.add_argument("--key", default=None, help="MAVLink 2 signing passphrase")
+    r.add_argument("--log-dir", default=None, metavar="DIR",
+                   help="write DIR/node<sysid>.tlog (everything sent and received) and DIR/node<sysid>.csv")
     r.add_argument("--target-connect", default=None,
                    help="a second connection for the target's messages (default: the vehicle's)")
     return p
@@ -84,6 +114,15 @@ def run(args) -> int:
             c.setup_signing(hashlib.sha256(args.key.encode()).digest(), sign_outgoing=True)
         conns.append(c)
     conn = conns[0]
+    tlog = csv_writer = csv_fh = None
+    if args.log_dir:
+        import csv
+        os.makedirs(args.log_dir, exist_ok=True)
+        tlog = TlogWriter(os.path.join(args.log_dir, f"node{args.sysid}.tlog"))
+        csv_fh = open(os.path.join(args.log_dir, f"node{args.sysid}.csv"), "w", newline="")
+        csv_writer = csv.writer(csv_fh)
+        csv_writer.writerow(CSV_FIELDS)
+    last_logged = None
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
@@ -100,12 +139,19 @@ def run(args) -> int:
                     if msg is None:
                         break
                     if msg.get_type() != "BAD_DATA":
+                        if tlog is not None:
+                            tlog.write(msg.get_msgbuf())
                         node.handle(msg, t)
             node.poll(t)
             for m in node.pop_outgoing():
                 # heartbeats on every link (a udpin peer learns us from them), the rest to the vehicle
                 for c in (conns if m.get_type() == "HEARTBEAT" else conns[:1]):
                     c.mav.send(m)
+                    if tlog is not None:
+                        tlog.write(m.get_msgbuf())
+            if csv_writer is not None and node.last_setpoint is not None and node.last_setpoint is not last_logged:
+                last_logged = node.last_setpoint
+                csv_writer.writerow(_csv_row(t, node))
             if node.state != last_state:
                 last_state = node.state
                 print(f"t={t:8.1f} s  {node.log[-1] if node.log else node.state}", flush=True)

@@ -28,7 +28,7 @@ def _free_pair():
     raise RuntimeError("no free pair of UDP ports")
 
 
-def test_node_drives_the_sitl_onto_its_moving_path():
+def test_node_drives_the_sitl_onto_its_moving_path(tmp_path):
     port = _free_pair()
     speedup, duration = 10.0, 300.0
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--port", str(port), "--target", "--speedup",
@@ -41,7 +41,8 @@ def test_node_drives_the_sitl_onto_its_moving_path():
                                  "--connect", f"udpout:127.0.0.1:{port}",
                                  "--target-connect", f"udpout:127.0.0.1:{port + 1}",
                                  "--sysid", "1", "--target-sysid", "100", "--origin", "41.185,-8.705,0",
-                                 "--auto-engage", "--speedup", str(speedup), "--duration", str(duration)],
+                                 "--auto-engage", "--speedup", str(speedup), "--duration", str(duration),
+                                 "--log-dir", str(tmp_path)],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         out, _ = node.communicate(timeout=duration / speedup + 60)
         assert node.returncode == 0, out
@@ -52,6 +53,24 @@ def test_node_drives_the_sitl_onto_its_moving_path():
         assert refused == 0 and fixes > 0.9 * duration
         assert sent > 0.8 * 10 * duration          # close to 10 Hz of node time
         assert err < 1.5                           # the in-process simulation's noise-free figure is ~0.02 m
+        # the logs open in the tools people already have: pymavlink reads the .tlog, csv the CSV
+        import csv
+        import os
+        os.environ["MAVLINK20"] = "1"
+        from pymavlink import mavutil
+        log = mavutil.mavlink_connection(str(tmp_path / "node1.tlog"))
+        kinds = {}
+        while True:
+            msg = log.recv_match()
+            if msg is None:
+                break
+            kinds[msg.get_type()] = kinds.get(msg.get_type(), 0) + 1
+        log.close()
+        assert kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) == sent      # everything sent...
+        assert kinds.get("GLOBAL_POSITION_INT", 0) > 0.9 * duration        # ...and received
+        rows = list(csv.DictReader(open(tmp_path / "node1.csv")))
+        assert len(rows) == sent and float(rows[-1]["t_s"]) > 0.9 * duration
+        assert abs(float(rows[-1]["e_x_m"])) < 1.5 and rows[-1]["state"] == "engaged"
     finally:
         for p in (node, sitl):
             if p is not None and p.poll() is None:
