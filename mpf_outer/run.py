@@ -160,7 +160,11 @@ def run(args) -> int:
     finally:
         if node.state == "engaged":     # one zero setpoint on the way out
             from . import mavlink_adapter as ma
-            conn.mav.send(ma.rover_setpoint(0.0, 0.0, int(t * 1000), args.sysid))
+            zero = ma.rover_setpoint(0.0, 0.0, int(t * 1000), args.sysid)
+            conn.mav.send(zero)
+            if tlog is not None:
+                tlog.write(zero.get_msgbuf())
+            print("stopping: sent one zero setpoint", flush=True)
         for c in conns:
             c.close()
     recent = [e for tt, e in node.errors if tt >= t - 100.0]

@@ -66,7 +66,9 @@ def test_node_drives_the_sitl_onto_its_moving_path(tmp_path):
                 break
             kinds[msg.get_type()] = kinds.get(msg.get_type(), 0) + 1
         log.close()
-        assert kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) == sent      # everything sent...
+        # everything sent (the control setpoints and the one zero setpoint on exit)...
+        assert kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) == sent + 1
+        assert "sent one zero setpoint" in out
         assert kinds.get("GLOBAL_POSITION_INT", 0) > 0.9 * duration        # ...and received
         rows = list(csv.DictReader(open(tmp_path / "node1.csv")))
         assert len(rows) == sent and float(rows[-1]["t_s"]) > 0.9 * duration
@@ -82,3 +84,48 @@ def test_node_drives_the_sitl_onto_its_moving_path(tmp_path):
                     p.wait()
         if sitl.stdout:
             sitl.stdout.close()
+
+
+def test_sigterm_sends_one_zero_setpoint_and_exits_cleanly(tmp_path):
+    import os
+    import signal
+    port = _free_pair()
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--port", str(port), "--target", "--speedup", "5",
+                             "--duration", "600"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    node = None
+    try:
+        sitl.stdout.readline(), sitl.stdout.readline()
+        node = subprocess.Popen([sys.executable, "-m", "mpf_outer.run", "run", "--connect", f"udpout:127.0.0.1:{port}",
+                                 "--target-connect", f"udpout:127.0.0.1:{port + 1}", "--sysid", "1",
+                                 "--target-sysid", "100", "--origin", "41.185,-8.705,0", "--auto-engage",
+                                 "--speedup", "5", "--log-dir", str(tmp_path)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        deadline = time.monotonic() + 30
+        lines = []
+        while time.monotonic() < deadline:
+            line = node.stdout.readline()
+            lines.append(line)
+            if "engaged" in line:
+                break
+        assert any("engaged" in ln for ln in lines), lines
+        time.sleep(1.0)
+        node.send_signal(signal.SIGTERM)
+        out, _ = node.communicate(timeout=10)
+        assert node.returncode == 0 and "sent one zero setpoint" in out
+        os.environ["MAVLINK20"] = "1"
+        from pymavlink import mavutil
+        log = mavutil.mavlink_connection(str(tmp_path / "node1.tlog"))
+        last = None
+        while True:
+            msg = log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")
+            if msg is None:
+                break
+            last = msg
+        log.close()
+        assert last is not None and last.vx == 0.0 and last.yaw_rate == 0.0 and last.type_mask == 0x05C7
+    finally:
+        for p in (node, sitl):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+        sitl.stdout.close()
