@@ -69,18 +69,14 @@ class LinkConfig:
 
 
 @dataclass(frozen=True)
-class FixConfig:
-    """Target pose fixes as the vehicles receive them (section 4.1: at most 1 Hz)."""
+class FixConfig(LinkConfig):
+    """Target pose fixes as the vehicles receive them (section 4.1: at most 1 Hz): a link plus noise."""
 
-    period_s: float = 1.0
-    loss: float = 0.0
-    delay_s: float = 0.0
-    jitter_s: float = 0.0
     pos_noise_m: float = 0.0
     heading_noise_deg: float = 0.0
 
     def __post_init__(self):
-        _check_link(self, "target_fixes")
+        super().__post_init__()
         for name in ("pos_noise_m", "heading_noise_deg"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
