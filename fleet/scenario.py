@@ -13,17 +13,25 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
     control_rate_hz = 10.0       physics_rate_hz = 20.0     transient_s = 300.0
     dim = 2
     [origin]        lat_deg, lon_deg, alt_m           shared geodetic origin of the NED frame
-    [target]        type = "circle" | "straight" | "stationary", ... (sitl.target)
+    [target]        type = "circle" | "straight" | "stationary", ... (sitl.target), or "external"
+                    (a real target: no model, MAVLink / NMEA 2000 only); and how nodes hear it:
+                    sysid = 100, connection = "udpin:0.0.0.0:14600" (optional, else the vehicle's
+                    link), source = "mavlink" | "nmea2000", n2k_interface, n2k_channel
     [target_fixes]  period_s, pos_noise_m, heading_noise_deg, loss, delay_s, jitter_s
     [estimator]     mpf_outer.estimator.EstimatorConfig fields
     [controller]    mpf_outer.config.ControllerConfig fields, [controller.limits]
     [vehicle_model] sitl.model.VehicleConfig fields
     [communication] graph = "all_to_all" | "ring" | "line" | [[1, 2], [2, 3]] (ids),
-                    period_s, loss, delay_s, jitter_s
+                    period_s, loss, delay_s, jitter_s, connection (the nodes' shared link to each
+                    other, e.g. a mavlink-router endpoint; else the vehicle's link)
+    [node]          mpf_outer.node.NodeConfig fields (auto_engage, target_lost_action,
+                    min_separation_m, telemetry_timeout_s, ...), for every node
     [environment]   current = {type = "constant", speed_ms = 0.25, direction_deg = 45}
                     rate_disturbance_rads = 0.0
-    [[vehicles]]    id, start = {north_m, east_m, down_m, yaw_deg}, path = {type = ...},
-                    gamma0_m, controller = {...overrides}, vehicle_model = {...overrides}
+    [[vehicles]]    id (= its MAVLink system id), start = {north_m, east_m, down_m, yaw_deg},
+                    path = {type = ...}, gamma0_m, controller = {...overrides},
+                    vehicle_model = {...overrides}, connection = "sitl" | a pymavlink string,
+                    profile = "auto" | "ardupilot_rover" | "ardusub" | "px4_rover"
 
 Validation names the bad field (``vehicles[2].path.radius_m: must be > 0``).
 """
@@ -41,7 +49,9 @@ from typing import Any
 from mpf_outer.config import ControllerConfig, Limits, controller_from_mapping, from_mapping
 from mpf_outer.errors import ConfigError
 from mpf_outer.estimator import EstimatorConfig
+from mpf_outer.node import NODE_KEYS
 from mpf_outer.paths import Path, path_from_config
+from mpf_outer.profiles import PROFILES
 from sitl.environment import current_from_config
 from sitl.model import VehicleConfig
 from sitl.target import target_from_config
@@ -51,8 +61,11 @@ BUILTIN = ("paper-exp1", "paper-exp2", "paper-exp3", "paper-dob3")
 _TOP_KEYS = {
     "name", "description", "extends", "duration_s", "seed", "control_rate_hz", "physics_rate_hz",
     "transient_s", "dim", "origin", "target", "target_fixes", "estimator", "controller",
-    "vehicle_model", "communication", "environment", "vehicles",
+    "vehicle_model", "communication", "environment", "vehicles", "node",
 }
+_TARGET_LINK_KEYS = {"sysid", "connection", "source", "n2k_interface", "n2k_channel"}
+_NODE_FLEET_KEYS = {"vehicle_sysid", "target_sysid", "origin", "neighbours", "fleet_sysids", "profile",
+                    "control_rate_hz", "neighbour_period_s"}   # set from the rest of the fleet file
 
 
 @dataclass(frozen=True)
@@ -104,6 +117,17 @@ class Communication:
 
 
 @dataclass(frozen=True)
+class TargetLink:
+    """How the nodes hear the target: its MAVLink system id and link, or its NMEA 2000 bus."""
+
+    sysid: int = 100
+    connection: str | None = None
+    source: str = "mavlink"
+    n2k_interface: str = "virtual"
+    n2k_channel: str = "mpf-target"
+
+
+@dataclass(frozen=True)
 class VehicleSpec:
     id: int
     start_pos_ned_m: tuple
@@ -113,6 +137,8 @@ class VehicleSpec:
     controller: ControllerConfig
     model: VehicleConfig
     path_spec: dict
+    connection: str = "sitl"
+    profile: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -131,6 +157,9 @@ class Scenario:
     fixes: FixConfig
     estimator: EstimatorConfig
     communication: Communication
+    target_link: TargetLink
+    mesh_connection: str | None
+    node: dict          # NodeConfig fields common to every node
     current: Any
     current_spec: dict
     rate_disturbance_rads: float
@@ -241,6 +270,20 @@ def _edges(graph, ids: list, where: str) -> tuple:
     return tuple(out)
 
 
+def _target_link(spec: dict) -> TargetLink:
+    sysid = _number(spec, "sysid", 100, "target.", integer=True)
+    if not 1 <= sysid <= 255:
+        raise ConfigError(f"target.sysid: a MAVLink system id 1..255, got {sysid}")
+    source = spec.get("source", "mavlink")
+    if source not in ("mavlink", "nmea2000"):
+        raise ConfigError(f"target.source: 'mavlink' or 'nmea2000', got {source!r}")
+    for key in ("connection", "n2k_interface", "n2k_channel"):
+        if key in spec and (not isinstance(spec[key], str) or not spec[key]):
+            raise ConfigError(f"target.{key}: expected a non-empty string, got {spec[key]!r}")
+    return TargetLink(sysid=sysid, source=source, **{k: spec[k] for k in ("connection", "n2k_interface",
+                                                                               "n2k_channel") if k in spec})
+
+
 def scenario_from_dict(d: dict) -> Scenario:
     """Validate a merged fleet-file dictionary into a :class:`Scenario`."""
     unknown = set(d) - _TOP_KEYS
@@ -260,7 +303,10 @@ def scenario_from_dict(d: dict) -> Scenario:
     seed = _number(d, "seed", 1, "", integer=True)
 
     target_spec = dict(d.get("target", {"type": "circle"}))
-    target = target_from_config(target_spec, where="target")
+    if not isinstance(d.get("target", {}), dict):
+        raise ConfigError("target: expected a table")
+    target_link = _target_link({k: target_spec.pop(k) for k in list(target_spec) if k in _TARGET_LINK_KEYS})
+    target = None if target_spec.get("type") == "external" else target_from_config(target_spec, where="target")
     fixes = from_mapping(FixConfig, d.get("target_fixes", {}), where="target_fixes")
     est_spec = dict(d.get("estimator", {}))
     est_spec.setdefault("pos_noise_m", max(fixes.pos_noise_m, 0.05))
@@ -288,7 +334,8 @@ def scenario_from_dict(d: dict) -> Scenario:
         where = f"vehicles[{k}]"
         if not isinstance(v, dict):
             raise ConfigError(f"{where}: expected a table")
-        bad = set(v) - {"id", "start", "path", "gamma0_m", "controller", "vehicle_model", "name"}
+        bad = set(v) - {"id", "start", "path", "gamma0_m", "controller", "vehicle_model", "name", "connection",
+                        "profile"}
         if bad:
             raise ConfigError(f"{where}.{sorted(bad)[0]}: unknown key")
         vid = _number(v, "id", k + 1, f"{where}.", integer=True)
@@ -318,10 +365,27 @@ def scenario_from_dict(d: dict) -> Scenario:
         model_spec.setdefault("dim", dim)
         model = from_mapping(VehicleConfig, model_spec, where=f"{where}.vehicle_model")
         gamma0 = _number(v, "gamma0_m", 0.0, f"{where}.")
-        vehicles.append(VehicleSpec(vid, tuple(pos), yaw, path, gamma0, ctrl, model, path_spec))
+        connection = v.get("connection", "sitl")
+        if not isinstance(connection, str) or not connection:
+            raise ConfigError(f"{where}.connection: \"sitl\" or a pymavlink connection string, got {connection!r}")
+        profile = v.get("profile", "auto")
+        if profile != "auto" and profile not in PROFILES:
+            raise ConfigError(f"{where}.profile: one of auto, {', '.join(PROFILES)}; got {profile!r}")
+        vehicles.append(VehicleSpec(vid, tuple(pos), yaw, path, gamma0, ctrl, model, path_spec, connection, profile))
 
     comm = dict(d.get("communication", {}))
     graph = comm.pop("graph", "all_to_all")
+    mesh = comm.pop("connection", None)
+    if mesh is not None and (not isinstance(mesh, str) or not mesh):
+        raise ConfigError(f"communication.connection: a pymavlink connection string, got {mesh!r}")
+    node = d.get("node", {})
+    if not isinstance(node, dict):
+        raise ConfigError("node: expected a table")
+    for key in node:
+        if key in _NODE_FLEET_KEYS:
+            raise ConfigError(f"node.{key}: set elsewhere in the fleet file (vehicles, target, origin, communication)")
+        if key not in NODE_KEYS:
+            raise ConfigError(f"node.{key}: unknown key; known: {', '.join(sorted(set(NODE_KEYS) - _NODE_FLEET_KEYS))}")
     link = from_mapping(LinkConfig, comm, where="communication")
     edges = _edges(graph, ids, "communication.graph")
     return Scenario(
@@ -330,10 +394,11 @@ def scenario_from_dict(d: dict) -> Scenario:
         transient_s=transient, dim=dim, origin=dict(d.get("origin", {})), target=target,
         target_spec=target_spec, fixes=fixes, estimator=estimator,
         communication=Communication(edges, graph if isinstance(graph, str) else "edges", link),
+        target_link=target_link, mesh_connection=mesh, node=dict(node),
         current=current, current_spec=current_spec, rate_disturbance_rads=rate_dist,
         vehicles=tuple(vehicles), source=copy.deepcopy(d),
     )
 
 
-__all__ = ["BUILTIN", "Scenario", "VehicleSpec", "LinkConfig", "FixConfig", "Communication",
+__all__ = ["BUILTIN", "Scenario", "VehicleSpec", "LinkConfig", "FixConfig", "Communication", "TargetLink",
            "load_scenario", "scenario_from_dict", "Limits"]

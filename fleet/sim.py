@@ -35,6 +35,7 @@ import numpy as np
 
 from mpf_outer import law
 from mpf_outer.controller import CmpfController, TargetInput
+from mpf_outer.errors import ConfigError
 from mpf_outer.estimator import TargetEstimator
 from mpf_outer.geometry import rotation
 from sitl import model as vm
@@ -134,6 +135,8 @@ def simulate(sc: Scenario, progress=None) -> SimResult:
     ctrls = [CmpfController(v.controller, v.path, gamma0=v.gamma0_m, vehicle_id=v.id) for v in sc.vehicles]
     ests = [TargetEstimator(sc.estimator) for _ in range(N)]
     eps = [np.array(v.controller.epsilon_m) for v in sc.vehicles]
+    if sc.target is None:
+        raise ConfigError("target.type: 'external' has no model; the simulation needs circle, straight or stationary")
     tgt = sc.target.initial()
     rate_dist = None
     if sc.rate_disturbance_rads != 0.0:

@@ -121,6 +121,17 @@ class CmpfController:
         """A neighbour's path variable (and its rate) stamped at ``t_stamp``."""
         return self.neighbours.receive(neighbour_id, gamma, gamma_rate, t_stamp)
 
+    @property
+    def gamma_dot(self) -> float:
+        """The path variable's rate (6) of the last step."""
+        return self._gamma_dot
+
+    def applied(self, speed_ms: float, rates_rads) -> None:
+        """What was really sent when the caller overrode the last setpoint (a safety stop, a slow-down):
+        the observer (15)-(16) integrates the inputs applied, not the ones the law asked for."""
+        self._applied_speed = float(speed_ms)
+        self._applied_rates = tuple(float(r) for r in rates_rads)
+
     def reset(self) -> None:
         """Forget integrator state (after a mode change or a restart); keep gamma and neighbours."""
         self._reset_dynamics()

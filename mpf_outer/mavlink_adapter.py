@@ -11,11 +11,19 @@ autopilot's source accepts, see tests/test_mavlink_adapter.py):
   yaw_rate): vx = forward speed, vy = vz = 0, yaw_rate in rad/s, positive
   clockwise seen from above (NED). Any velocity-ignore bit (3-5) would make
   Rover ignore the speed and turn in place.
-* PX4 rover (OFFBOARD; PX4 rovers ignore a yaw rate): the commanded heading is
-  integrated from the yaw rate by the caller and the velocity vector is sent
-  in ``MAV_FRAME_LOCAL_NED`` with yaw, type mask ``0x09C7``.
-* ArduSub / 3D: ``SET_ATTITUDE_TARGET`` with body rates (p, q, r) and thrust as
-  the forward speed over the profile's speed scale, attitude ignored.
+* ArduSub (GUIDED 4): the same message and mask; ``ArduSub/GCS_MAVLink_Sub.cpp``
+  rotates a BODY_NED velocity by yaw and passes it with the yaw rate to
+  ``guided_set_velocity`` (vz = 0: constant depth). This is how the planar law
+  drives a Sub; the 3D law is not carried to ArduSub: its SET_ATTITUDE_TARGET
+  handler never reads body rates and takes thrust as a climb rate.
+* PX4 rover (OFFBOARD): PX4's differential rover takes speed = |(vx, vy)| and
+  bearing = atan2(vy, vx) from a ``MAV_FRAME_LOCAL_NED`` velocity and ignores
+  yaw and yaw rate, so the caller integrates the commanded heading from the
+  yaw rate and the velocity vector along it is sent (mask ``0x09C7``, yaw set
+  as well for other PX4 vehicles). PX4 only acts on it with ``MAV_FWDEXTSP``.
+* 3D vehicles in general: ``SET_ATTITUDE_TARGET`` with body rates (p, q, r) and
+  thrust as the forward speed over a speed scale, attitude ignored (no profile
+  uses it yet).
 
 Neighbour path variables travel in ``DEBUG_VECT`` (common.xml, so they cross
 mavlink-router and autopilot links): ``name = "mpf_gamma"``,
@@ -40,6 +48,7 @@ ROVER_TYPE_MASK = 0x05C7          # ignore position, acceleration, yaw; use velo
 PX4_ROVER_TYPE_MASK = 0x09C7      # ignore position, acceleration, yaw rate; use velocity and yaw
 ATTITUDE_RATES_TYPE_MASK = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 NEIGHBOUR_NAME = b"mpf_gamma"
+PX4_STOP_SPEED_MS = 1e-3
 
 PROFILES = ("ardupilot_rover", "ardusub", "px4_rover")
 
@@ -87,6 +96,9 @@ def px4_rover_setpoint(speed_ms: float, heading_rad: float, time_boot_ms: int, t
     _check(speed_ms, (0.0,), limits)
     if not math.isfinite(heading_rad):
         raise SetpointError(f"non-finite heading {heading_rad}")
+    # PX4's differential rover steers to atan2(vy, vx): a zero vector would turn
+    # it to face north, so a stop keeps a 1 mm/s vector along the heading.
+    speed_ms = max(speed_ms, PX4_STOP_SPEED_MS)
     return M.MAVLink_set_position_target_local_ned_message(
         int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, M.MAV_FRAME_LOCAL_NED,
         PX4_ROVER_TYPE_MASK, 0.0, 0.0, 0.0, float(speed_ms * math.cos(heading_rad)),
@@ -133,6 +145,35 @@ def pose_from_global_position_int(msg, origin: tuple) -> PoseFix | None:
     heading = None if msg.hdg == 65535 else math.radians(msg.hdg * 0.01)
     return PoseFix(msg.time_boot_ms * 1e-3, np.array([n, e, d]),
                    np.array([msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01]), heading)
+
+
+FT_POS, FT_VEL, FT_ATT_RATES = 1, 2, 8      # FOLLOW_TARGET est_capabilities bits 0, 1, 3
+
+
+def pose_from_follow_target(msg, origin: tuple) -> PoseFix | None:
+    """FOLLOW_TARGET -> NED at the fleet origin; None without a valid position.
+
+    The heading comes from ``attitude_q`` (yaw of the NED-to-body quaternion)
+    only when the sender says attitude is valid (bit 3); the velocity only when
+    bit 1 is set (else zeros, with ``heading_rad`` then decided by the caller).
+    """
+    if not msg.est_capabilities & FT_POS:
+        return None
+    lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+    if (msg.lat == 0 and msg.lon == 0) or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        return None
+    alt = float(msg.alt) if math.isfinite(msg.alt) else 0.0
+    n, e, d = pymap3d.geodetic2ned(lat, lon, alt, *origin)
+    vel = np.array([float(v) for v in msg.vel]) if msg.est_capabilities & FT_VEL else np.full(3, np.nan)
+    heading = None
+    if msg.est_capabilities & FT_ATT_RATES:
+        w, x, y, z = (float(q) for q in msg.attitude_q)
+        heading = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        if not math.isfinite(heading):
+            heading = None
+    if not all(math.isfinite(v) for v in (n, e, d)):
+        return None
+    return PoseFix(msg.timestamp * 1e-3, np.array([n, e, d]), vel, heading)
 
 
 def neighbour_message(gamma_m: float, gamma_rate_ms: float, t_fleet_s: float):

@@ -4,31 +4,44 @@ asked for the messages to send (the shape of aioquic's connection object).
 One node drives one vehicle. It
 
 1. waits for the autopilot's HEARTBEAT (system ``vehicle_sysid``, component 1),
-   a valid global position and the EKF origin (GPS_GLOBAL_ORIGIN: ArduPilot
-   drops guided setpoints without one), requesting the telemetry it needs
-   with MAV_CMD_SET_MESSAGE_INTERVAL;
-2. waits for an operator to select GUIDED (the default), or with
-   ``auto_engage`` sets GUIDED and arms itself, checking every COMMAND_ACK;
-3. while the vehicle reports GUIDED (and armed) streams the controller's
-   setpoints at the control rate; when the mode changes it stops within one
-   control period, says so, and resets the controller's integrators before it
-   resumes;
+   picks the autopilot profile from it (or uses the configured one), requests
+   the telemetry it needs with MAV_CMD_SET_MESSAGE_INTERVAL (checking each
+   ACK, falling back to REQUEST_DATA_STREAM), and waits for a valid global
+   position and the EKF origin (GPS_GLOBAL_ORIGIN: ArduPilot drops guided
+   setpoints without one);
+2. waits for an operator to select the profile's guided mode (the default), or
+   with ``auto_engage`` sets it and arms itself, checking every COMMAND_ACK;
+3. while the vehicle reports that mode (and armed) runs the controller on each
+   new pose, at most at the control rate and at least at it while poses come
+   more slowly, and streams the setpoints; when the mode changes it stops
+   within one control period, says so, and resets the controller's integrators
+   before it resumes;
 4. sends its own HEARTBEAT at 1 Hz (``MAV_TYPE_ONBOARD_CONTROLLER``,
-   ``MAV_AUTOPILOT_INVALID``, component 191) and its path variable to its
-   neighbours at 1 Hz, and feeds the neighbours' into the controller.
+   ``MAV_AUTOPILOT_INVALID``, component 191), its path variable to its
+   neighbours at ``neighbour_period_s`` stamped in the fleet's time base, and a
+   few NAMED_VALUE_FLOAT values for the ground station.
 
-Target fixes (GLOBAL_POSITION_INT from ``target_sysid``) go to the target
-estimator with the sender's stamp. Every time is the node's one clock ``t``
-(simulation time in SITL, monotonic on hardware); it never reads a clock.
-This is a first part of the node (issue 4): connection tasks, failsafes beyond
-these and the CLI are still to come.
+Failsafes: an invalid target estimate (silent, or implausibly fast) -> hold
+(zero-speed setpoints) or loiter (the profile's hold mode, by command); own
+telemetry stale -> no setpoints (the autopilot's own guided timeout stops the
+vehicle); another fleet vehicle closer than ``slow_separation_m`` ahead ->
+slower, closer than ``min_separation_m`` -> stopped, until the separation is
+back; a setpoint that would be non-finite or out of limits is never sent; a
+vehicle that does not do what it is told is reported.
+
+Time. ``t`` is the node's one clock (simulation time in SITL, monotonic on
+hardware); the node never reads a clock. Stamps that cross vehicles are in the
+fleet's time base, the Unix time of the vehicles' SYSTEM_TIME (GPS time on real
+vehicles, simulation time in the SITL): a neighbour's stamp is mapped onto this
+node's clock through this node's own vehicle's SYSTEM_TIME offset. The target's
+stamps (its boot time) are mapped by the least-delay offset of its fixes.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -37,11 +50,16 @@ from . import mavlink_adapter as ma
 from .controller import CmpfController, TargetInput
 from .errors import ConfigError
 from .estimator import TargetEstimator
+from .profiles import PROFILES, Profile, clamp_heading, profile_from_heartbeat, profile_named
 
-GUIDED_ROVER, LOITER_ROVER = 15, 5
-STATE_CODES = {"wait_heartbeat": 0, "wait_position": 1, "wait_guided": 2, "engaged": 3}
+STATE_CODES = {"wait_heartbeat": 0, "wait_position": 1, "wait_guided": 2, "engaged": 3, "unsupported": 4}
 NODE_COMPID = M.MAV_COMP_ID_ONBOARD_COMPUTER
-STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1), (M.MAVLINK_MSG_ID_ATTITUDE, 0.1))
+# the telemetry the node needs, with intervals (s), and the REQUEST_DATA_STREAM group that carries each
+STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1, M.MAV_DATA_STREAM_POSITION),
+           (M.MAVLINK_MSG_ID_ATTITUDE, 0.1, M.MAV_DATA_STREAM_EXTRA1),
+           (M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0, M.MAV_DATA_STREAM_EXTRA3))
+FOLLOW_TARGET_HOLD_S = 5.0      # FOLLOW_TARGET heard within this: the target's GLOBAL_POSITION_INT is ignored
+OTHERS_FRESH_S = 2.0            # another vehicle's position older than this does not count for separation
 
 
 class StampMapper:
@@ -60,31 +78,74 @@ class StampMapper:
         self._offsets.append(t_rx - t_sent)
         return t_sent + min(self._offsets)
 
+    @property
+    def offset(self) -> float | None:
+        """Our clock minus the sender's, or None before the first stamp."""
+        return min(self._offsets) if self._offsets else None
+
 
 @dataclass(frozen=True)
 class NodeConfig:
+    """What one node does; every period and timeout is in seconds of the node's clock."""
+
     vehicle_sysid: int
     target_sysid: int
     origin: tuple                          # the fleet's geodetic origin (lat, lon, alt)
-    neighbours: tuple = ()                 # system ids of the neighbour vehicles' nodes
+    neighbours: tuple = ()                 # system ids of the neighbour vehicles (their nodes are component 191)
+    fleet_sysids: tuple = ()               # every vehicle of the fleet (for separation), ours and neighbours implied
+    profile: str = "auto"                  # "auto": from the HEARTBEAT; or one of profiles.PROFILES
     control_rate_hz: float = 10.0
     neighbour_period_s: float = 1.0
     telemetry_timeout_s: float = 1.0       # own pose older than this: stop streaming
     auto_engage: bool = False
     command_retry_s: float = 1.0
-    target_lost_action: str = "hold"       # "hold": zero-speed setpoints; "loiter": switch the vehicle to LOITER
+    command_attempts: int = 3
+    target_lost_action: str = "hold"       # "hold": zero-speed setpoints; "loiter": switch to the hold mode
+    target_max_speed_ms: float = 5.0       # an estimate faster than this is implausible: failsafe
+    cog_min_speed_ms: float = 0.5          # unknown target heading: use the course over ground above this
     operator_period_s: float = 1.0         # NAMED_VALUE_FLOAT values for the ground station
+    min_separation_m: float = 0.0          # another vehicle ahead closer than this: stop (0: off)
+    slow_separation_m: float = 0.0         # ...closer than this: slow down in proportion (0: 2 x min)
+    setpoint_check_s: float = 5.0          # window of the achieved-vs-commanded check
+    pre_stream_s: float = 1.0              # PX4: setpoints streamed before asking for OFFBOARD
 
     def __post_init__(self):
+        for name in ("vehicle_sysid", "target_sysid"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 255:
+                raise ConfigError(f"node.{name}: a MAVLink system id 1..255, got {v!r}")
+        for name in ("neighbours", "fleet_sysids"):
+            ids = getattr(self, name)
+            if not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 255 for v in ids):
+                raise ConfigError(f"node.{name}: MAVLink system ids 1..255, got {ids!r}")
+        if self.vehicle_sysid in self.neighbours or self.target_sysid in (self.vehicle_sysid, *self.neighbours):
+            raise ConfigError("node: vehicle, target and neighbour system ids must all differ")
+        if self.profile != "auto":
+            profile_named(self.profile)
         if self.target_lost_action not in ("hold", "loiter"):
             raise ConfigError(f"node.target_lost_action: 'hold' or 'loiter', got {self.target_lost_action!r}")
-        for name in ("control_rate_hz", "neighbour_period_s", "telemetry_timeout_s", "command_retry_s",
-                     "operator_period_s"):
+        positive = ("control_rate_hz", "neighbour_period_s", "telemetry_timeout_s", "command_retry_s",
+                    "operator_period_s", "target_max_speed_ms", "setpoint_check_s")
+        non_negative = ("cog_min_speed_ms", "min_separation_m", "slow_separation_m", "pre_stream_s")
+        for name in positive + non_negative:
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"node.{name}: must be > 0, got {v!r}")
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or (v <= 0 if name in positive else v < 0):
+                raise ConfigError(f"node.{name}: must be {'> 0' if name in positive else '>= 0'}, got {v!r}")
         if self.control_rate_hz < 2.0:
             raise ConfigError(f"node.control_rate_hz: must be >= 2 Hz, got {self.control_rate_hz}")
+        if isinstance(self.command_attempts, bool) or not isinstance(self.command_attempts, int) \
+                or self.command_attempts < 1:
+            raise ConfigError(f"node.command_attempts: an integer >= 1, got {self.command_attempts!r}")
+        if 0 < self.slow_separation_m < self.min_separation_m:
+            raise ConfigError("node.slow_separation_m: must be >= min_separation_m")
+
+    @property
+    def slow_distance_m(self) -> float:
+        return self.slow_separation_m or 2.0 * self.min_separation_m
+
+
+NODE_KEYS = tuple(f.name for f in fields(NodeConfig))
 
 
 @dataclass
@@ -92,10 +153,25 @@ class NodeStats:
     setpoints_sent: int = 0
     setpoints_refused: int = 0             # NaN / out of limits: never sent
     poses: int = 0
+    invalid_telemetry: int = 0             # NaN attitude, lat = lon = 0, ...
     target_fixes: int = 0
+    target_rejected: int = 0               # invalid, stale or outside the estimator's gate
+    target_implausible: int = 0            # control steps with an implausibly fast target estimate
     neighbour_messages: int = 0
-    ignored: int = 0
+    neighbour_rejected: int = 0            # not finite, from the future, older than the last
+    ignored: int = 0                       # other systems, components or kinds
     engagements: int = 0
+    separation_steps: int = 0              # control steps slowed or stopped for separation
+    ignored_setpoint_reports: int = 0
+
+
+@dataclass
+class _Command:
+    command: int
+    params: list
+    on_fail: object = None
+    t_sent: float = -math.inf
+    attempts: int = 0
 
 
 @dataclass
@@ -105,30 +181,55 @@ class NodeCore:
     estimator: TargetEstimator = field(default_factory=TargetEstimator)
 
     def __post_init__(self):
+        c = self.config
         self.state = "wait_heartbeat"
         self.stats = NodeStats()
+        self.profile: Profile | None = None if c.profile == "auto" else PROFILES[c.profile]
         self.vehicle_mode = None
         self.vehicle_armed = False
         self.has_origin = False
-        self.pose = None                    # (t_rx, pos_ned, yaw)
+        self.pose = None                    # (t_rx, pos_ned, yaw) of the latest own pose
+        self.heading_unwrapped_rad = None   # ATTITUDE yaw, unwrapped (for logs)
         self._yaw = None
+        self._pose_new = False
+        self._achieved = (0.0, 0.0)         # ground speed, yaw rate of the vehicle
         self._out: list = []
         self._next_hb = 0.0
         self._next_ctrl = 0.0
+        self._last_ctrl = -math.inf
         self._next_nb = 0.0
+        self._next_op = 0.0
         self._streams_requested = False
-        self._pending_cmd = None            # (command, params, t_sent)
+        self._queue: deque = deque()
+        self._pending: _Command | None = None
         self.log: list = []                 # STATUSTEXT history, for tests and the operator log
         self.errors = deque(maxlen=2000)    # (t, ||e||) of the last setpoints, by the estimate
         self._target_clock = StampMapper()
+        self._fleet_clock = StampMapper()   # own vehicle's SYSTEM_TIME (Unix, fleet time) -> our clock
+        self._nb_clocks: dict = {}          # fallback per neighbour while the fleet time is unknown
+        self._follow_target_t = -math.inf
         self.target_lost = False
-        self._next_op = 0.0
+        self._target_why = ""
+        self.others: dict = {}              # sysid -> (t_rx, pos_ned) of other fleet vehicles
+        self._separation = False
+        self._live_neighbours: set = set()
+        self._engaged_t = None
+        self._pre_stream_t = None
+        self._heading_cmd = None
+        self._check: deque = deque()        # (t, cmd speed, cmd rate, ground speed, yaw rate)
+        self._check_reported = False
         self.last_setpoint = None
+        self.applied = (0.0, 0.0)           # the speed and yaw rate last sent
 
     @property
     def next_due(self) -> float:
         """The next instant :meth:`poll` has something to do (the shell may sleep until then)."""
-        return min(self._next_hb, self._next_ctrl if self.state == "engaged" else self._next_hb)
+        return min(self._next_hb, self._next_ctrl if self.state in ("engaged", "wait_guided") else self._next_hb)
+
+    @property
+    def fleet_offset_s(self) -> float | None:
+        """The node's clock minus the fleet's time base, once the vehicle's SYSTEM_TIME has been heard."""
+        return self._fleet_clock.offset
 
     # -- output ---------------------------------------------------------------
     def pop_outgoing(self) -> list:
@@ -139,58 +240,148 @@ class NodeCore:
         self.log.append(text)
         self._out.append(M.MAVLink_statustext_message(severity, text.encode()[:50]))
 
-    def _set_state(self, state: str, why: str) -> None:
+    def _set_state(self, state: str, why: str, severity=M.MAV_SEVERITY_INFO) -> None:
         if state != self.state:
             self.state = state
-            self._say(f"mpf: {state}: {why}")
+            self._say(f"mpf: {state}: {why}", severity)
 
-    def _command(self, command: int, *params, t: float) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self._pending_cmd = (command, p, t)
-        self._out.append(M.MAVLink_command_long_message(self.config.vehicle_sysid, 1, command, 0, *p))
+    def _enqueue(self, command: int, *params, on_fail=None) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self._queue.append(_Command(command, p, on_fail))
+
+    def _pump_commands(self, t: float) -> None:
+        """One command in flight at a time; resent every ``command_retry_s``, given up after ``command_attempts``."""
+        c = self.config
+        cmd = self._pending
+        if cmd is not None and t - cmd.t_sent >= c.command_retry_s:
+            if cmd.attempts >= c.command_attempts:
+                self._pending = None
+                self._say(f"mpf: command {cmd.command} not acknowledged", M.MAV_SEVERITY_WARNING)
+                if cmd.on_fail is not None:
+                    cmd.on_fail()
+            else:
+                self._send_command(cmd, t)
+        if self._pending is None and self._queue:
+            self._pending = self._queue.popleft()
+            self._send_command(self._pending, t)
+
+    def _send_command(self, cmd: _Command, t: float) -> None:
+        cmd.t_sent = t
+        cmd.attempts += 1
+        self._out.append(M.MAVLink_command_long_message(self.config.vehicle_sysid, 1, cmd.command,
+                                                        cmd.attempts - 1, *cmd.params))
+
+    def _busy(self) -> bool:
+        return self._pending is not None or bool(self._queue)
 
     # -- input ----------------------------------------------------------------
     def handle(self, msg, t: float) -> None:
-        src = msg.get_srcSystem()
-        kind = msg.get_type()
+        src, comp, kind = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type()
         c = self.config
-        if src == c.vehicle_sysid and msg.get_srcComponent() == 1:
+        if src == c.vehicle_sysid and comp == 1:
             self._from_vehicle(kind, msg, t)
-        elif src == c.target_sysid and kind == "GLOBAL_POSITION_INT":
+        elif src == c.target_sysid and kind in ("GLOBAL_POSITION_INT", "FOLLOW_TARGET"):
+            self._from_target(kind, msg, t)
+        elif src in c.neighbours and kind == "DEBUG_VECT":
+            self._from_neighbour(src, msg, t)
+        elif kind == "GLOBAL_POSITION_INT" and comp == 1 and src != c.vehicle_sysid \
+                and (src in c.fleet_sysids or src in c.neighbours):
             fix = ma.pose_from_global_position_int(msg, c.origin)
             if fix is not None:
-                t_fix = self._target_clock(fix.t_s, t)      # the target's boot time -> our clock
-                if self.estimator.update(t_fix, fix.pos_ned_m[:2], fix.heading_rad):
-                    self.stats.target_fixes += 1
-        elif src in c.neighbours and kind == "DEBUG_VECT":
-            val = ma.neighbour_from_message(msg)
-            if val is not None and self.controller.receive_neighbour(src, *val):
-                self.stats.neighbour_messages += 1
+                self.others[src] = (t, fix.pos_ned_m[:2])
         else:
             self.stats.ignored += 1
 
     def _from_vehicle(self, kind, msg, t) -> None:
         if kind == "HEARTBEAT":
+            if msg.type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER):
+                self.stats.ignored += 1
+                return
+            if self.profile is None:
+                self.profile = profile_from_heartbeat(msg.autopilot, msg.type)
+                if self.profile is None:
+                    self._set_state("unsupported", f"autopilot {msg.autopilot} type {msg.type}: no profile",
+                                    M.MAV_SEVERITY_ERROR)
+                    return
             self.vehicle_mode = msg.custom_mode
             self.vehicle_armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             if self.state == "wait_heartbeat":
-                self._set_state("wait_position", "autopilot heard")
+                self._set_state("wait_position", f"autopilot heard ({self.profile.name})")
         elif kind == "GPS_GLOBAL_ORIGIN":
             self.has_origin = True
+        elif kind == "SYSTEM_TIME":
+            if msg.time_unix_usec > 0:
+                self._fleet_clock(msg.time_unix_usec * 1e-6, t)
         elif kind == "ATTITUDE":
-            self._yaw = float(msg.yaw)
+            yaw, rate = float(msg.yaw), float(msg.yawspeed)
+            if not (math.isfinite(yaw) and math.isfinite(rate) and abs(yaw) <= 4.0):
+                self.stats.invalid_telemetry += 1
+                return
+            if self.heading_unwrapped_rad is None:
+                self.heading_unwrapped_rad = yaw
+            else:
+                self.heading_unwrapped_rad += math.remainder(yaw - self._yaw, 2.0 * math.pi)
+            self._yaw = yaw
+            self._achieved = (self._achieved[0], rate)
         elif kind == "GLOBAL_POSITION_INT":
             fix = ma.pose_from_global_position_int(msg, self.config.origin)
-            if fix is not None and self._yaw is not None:
+            if fix is None:
+                self.stats.invalid_telemetry += 1
+            elif self._yaw is not None:
                 self.pose = (t, fix.pos_ned_m[:2], self._yaw)
+                self._pose_new = True
+                self._achieved = (math.hypot(fix.vel_ned_ms[0], fix.vel_ned_ms[1]), self._achieved[1])
                 self.stats.poses += 1
         elif kind == "COMMAND_ACK":
-            if self._pending_cmd is not None and msg.command == self._pending_cmd[0]:
-                if msg.result == M.MAV_RESULT_ACCEPTED:
-                    self._pending_cmd = None
-                else:
-                    self._say(f"mpf: command {msg.command} refused ({msg.result})", M.MAV_SEVERITY_WARNING)
-                    self._pending_cmd = None
+            cmd = self._pending
+            if cmd is None or msg.command != cmd.command or msg.result == M.MAV_RESULT_IN_PROGRESS:
+                return
+            self._pending = None
+            if msg.result != M.MAV_RESULT_ACCEPTED:
+                self._say(f"mpf: command {msg.command} refused ({msg.result})", M.MAV_SEVERITY_WARNING)
+                if cmd.on_fail is not None:
+                    cmd.on_fail()
+
+    def _from_target(self, kind, msg, t) -> None:
+        c = self.config
+        if kind == "FOLLOW_TARGET":
+            fix = ma.pose_from_follow_target(msg, c.origin)
+            if fix is not None:
+                self._follow_target_t = t
+        elif t - self._follow_target_t < FOLLOW_TARGET_HOLD_S:
+            self.stats.ignored += 1             # FOLLOW_TARGET is preferred while it comes
+            return
+        else:
+            fix = ma.pose_from_global_position_int(msg, c.origin)
+        if fix is None:
+            self.stats.target_rejected += 1
+            return
+        heading = fix.heading_rad
+        if heading is None:                     # position only: course over ground when it means something
+            vn, ve = float(fix.vel_ned_ms[0]), float(fix.vel_ned_ms[1])
+            if math.isfinite(vn + ve) and math.hypot(vn, ve) >= c.cog_min_speed_ms:
+                heading = math.atan2(ve, vn)
+        t_fix = self._target_clock(fix.t_s, t)      # the target's boot time -> our clock
+        if self.estimator.update(t_fix, fix.pos_ned_m[:2], heading):
+            self.stats.target_fixes += 1
+        else:
+            self.stats.target_rejected += 1
+
+    def _from_neighbour(self, src, msg, t) -> None:
+        val = ma.neighbour_from_message(msg)
+        if val is None:
+            self.stats.neighbour_rejected += 1
+            return
+        gamma, rate, t_fleet = val
+        offset = self.fleet_offset_s
+        if offset is not None:
+            t_stamp = t_fleet + offset
+        else:                                   # no fleet time yet: learn this sender's offset
+            t_stamp = self._nb_clocks.setdefault(src, StampMapper())(t_fleet, t)
+        if t_stamp > t + 1.0 or not self.controller.receive_neighbour(src, gamma, rate, t_stamp):
+            self.stats.neighbour_rejected += 1
+        else:
+            self.stats.neighbour_messages += 1
 
     # -- time -------------------------------------------------------------------
     def poll(self, t: float) -> None:
@@ -200,80 +391,212 @@ class NodeCore:
             self._next_hb = t + 1.0
             self._out.append(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
                                                          0, 0, M.MAV_STATE_ACTIVE, 3))
-        if self.state == "wait_heartbeat":
+        if self.state in ("wait_heartbeat", "unsupported"):
             return
         if not self._streams_requested:
-            self._streams_requested = True
-            for mid, iv in STREAMS:
-                self._out.append(M.MAVLink_command_long_message(c.vehicle_sysid, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                                                0, mid, iv * 1e6, 0, 0, 0, 0, 0))
-            self._out.append(M.MAVLink_command_long_message(c.vehicle_sysid, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                            M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0))
+            self._request_streams()
+        self._pump_commands(t)
         fresh = self.pose is not None and t - self.pose[0] <= c.telemetry_timeout_s
         if self.state == "wait_position":
-            if fresh and self.has_origin:
-                self._set_state("wait_guided", "position and EKF origin valid")
+            need_time = bool(c.neighbours) and self.fleet_offset_s is None
+            if fresh and self.has_origin and not need_time:
+                self._set_state("wait_guided", "position, EKF origin and time valid")
             return
-        guided = self.vehicle_mode == GUIDED_ROVER and self.vehicle_armed
-        if self.state in ("wait_guided", "engaged") and c.auto_engage and not guided and self._pending_cmd is None:
-            if self.vehicle_mode != GUIDED_ROVER:
-                self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED_ROVER, t=t)
-            elif not self.vehicle_armed:
-                self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, t=t)
-        if self._pending_cmd is not None and t - self._pending_cmd[2] > c.command_retry_s:
-            command, p, _ = self._pending_cmd
-            self._command(command, *p, t=t)
+        prof = self.profile
+        guided = prof.is_guided(self.vehicle_mode) and self.vehicle_armed
         if not guided:
             if self.state == "engaged":
-                self._set_state("wait_guided", f"vehicle left GUIDED (mode {self.vehicle_mode}); setpoints stopped")
+                self._set_state("wait_guided", f"vehicle left {prof.guided_name} (mode {self.vehicle_mode}); "
+                                f"setpoints stopped")
                 self.controller.reset()
+            self._engage_step(t, fresh)
             return
         if not fresh:
             if self.state == "engaged":
-                self._set_state("wait_guided", "own telemetry stale; setpoints stopped")
+                self._set_state("wait_guided", "own telemetry stale; setpoints stopped", M.MAV_SEVERITY_WARNING)
+                self.controller.reset()
             return
         if self.state != "engaged":
-            self._set_state("engaged", "GUIDED and armed: streaming setpoints")
+            self._set_state("engaged", f"{prof.guided_name} and armed: streaming setpoints")
             self.stats.engagements += 1
+            self._engaged_t = t
+            self._heading_cmd = self.pose[2]
+            self._check.clear()
+            self._check_reported = False
+            self._last_ctrl = -math.inf
             self._next_ctrl = t
-        if t + 1e-9 >= self._next_ctrl:
-            self._next_ctrl = max(self._next_ctrl + 1.0 / c.control_rate_hz, t)
+        period = 1.0 / c.control_rate_hz
+        if t + 1e-9 >= self._next_ctrl or (self._pose_new and t - self._last_ctrl >= 0.9 * period):
+            self._pose_new = False
+            self._last_ctrl = t
+            self._next_ctrl = t + period
             self._control(t)
-        if t + 1e-9 >= self._next_op:
-            self._next_op = t + c.operator_period_s
-            t_ms = int(t * 1000) & 0xFFFFFFFF
-            err = self.errors[-1][1] if self.errors else float("nan")
-            for name, value in ((b"mpf_err", err), (b"mpf_gamma", self.controller.gamma),
-                                (b"mpf_state", float(STATE_CODES[self.state]))):
-                if math.isfinite(value):
-                    self._out.append(M.MAVLink_named_value_float_message(t_ms, name, float(value)))
-        if c.neighbours and t + 1e-9 >= self._next_nb:
-            self._next_nb = t + c.neighbour_period_s
-            self._out.append(ma.neighbour_message(self.controller.gamma, self.controller._gamma_dot, t))
+        self._operator_values(t)
+        self._neighbour_value(t)
 
-    def _control(self, t: float) -> None:
+    def _request_streams(self) -> None:
+        self._streams_requested = True
+        for mid, interval_s, stream in STREAMS:
+            def fallback(stream=stream, interval_s=interval_s, mid=mid):
+                self._say(f"mpf: no SET_MESSAGE_INTERVAL for {mid}; REQUEST_DATA_STREAM", M.MAV_SEVERITY_NOTICE)
+                self._out.append(M.MAVLink_request_data_stream_message(
+                    self.config.vehicle_sysid, 1, stream, max(1, round(1.0 / interval_s)), 1))
+            self._enqueue(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_s * 1e6, on_fail=fallback)
+        self._enqueue(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+
+    def _engage_step(self, t: float, fresh: bool) -> None:
+        """Not in the guided mode: stream hold setpoints where the profile needs them, engage if told to."""
+        c, prof = self.config, self.profile
+        if prof.stream_before_mode and fresh:
+            if self._pre_stream_t is None:
+                self._pre_stream_t = t
+            if t + 1e-9 >= self._next_ctrl:
+                self._next_ctrl = t + 1.0 / c.control_rate_hz
+                self._send(t, 0.0, 0.0, heading=self.pose[2])
+        else:
+            self._pre_stream_t = None
+        if not c.auto_engage or self._busy() or not fresh:
+            return
+        if not prof.is_guided(self.vehicle_mode):
+            if prof.stream_before_mode and (self._pre_stream_t is None or t - self._pre_stream_t < c.pre_stream_s):
+                return
+            self._enqueue(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *_mode_params(prof))
+        elif not self.vehicle_armed:
+            self._enqueue(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self._pump_commands(t)
+
+    def _target_input(self, t: float):
         est = self.estimator.estimate(t)
+        why = "silent"
+        if est is not None and math.hypot(*est.vel_ned_ms[:2]) > self.config.target_max_speed_ms:
+            self.stats.target_implausible += 1
+            est, why = None, f"implausible ({math.hypot(*est.vel_ned_ms[:2]):.1f} m/s)"
         if (est is None) != self.target_lost:
             self.target_lost = est is None
             if self.target_lost:
-                self._say(f"mpf: target lost: {self.config.target_lost_action}", M.MAV_SEVERITY_WARNING)
+                self._say(f"mpf: target {why}: {self.config.target_lost_action}", M.MAV_SEVERITY_WARNING)
                 if self.config.target_lost_action == "loiter":
-                    self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER_ROVER, t=t)
-                    return
+                    self._enqueue(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                  *_mode_params(self.profile, hold=True))
+                    self._pump_commands(t)
             else:
                 self._say("mpf: target back: following")
-        target = None if est is None else TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
+        if est is None:
+            return None
+        return TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
+
+    def _control(self, t: float) -> None:
+        target = self._target_input(t)
         _, pos, yaw = self.pose
-        c, s = math.cos(yaw), math.sin(yaw)
-        sp = self.controller.step(t, pos, np.array([[c, -s], [s, c]]), target)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        sp = self.controller.step(t, pos, np.array([[cy, -sy], [sy, cy]]), target)
         self.last_setpoint = sp
         if sp.e_body_m:
             self.errors.append((t, math.hypot(*sp.e_body_m)))
+        speed, rate = sp.speed_ms, sp.yaw_rate_rads
+        factor = self._separation_factor(t, pos, yaw)
+        if factor < 1.0:
+            self.stats.separation_steps += 1
+            speed = speed * factor
+            rate = rate if factor > 0.0 else 0.0
+            self.controller.applied(speed, (rate,))      # the observer must see what was really sent
+        self._heading_cmd = clamp_heading(self._heading_cmd + rate / self.config.control_rate_hz, yaw)
+        if self._send(t, speed, rate, heading=self._heading_cmd):
+            self._check_effect(t, speed, rate)
+        self._report_neighbours(t)
+
+    def _send(self, t: float, speed: float, rate: float, heading: float) -> bool:
         try:
-            msg = ma.rover_setpoint(sp.speed_ms, sp.yaw_rate_rads, int(t * 1000), self.config.vehicle_sysid,
-                                    limits=self.controller.config.limits)
+            msg = self.profile.setpoint(speed, rate, heading, int(t * 1000), self.config.vehicle_sysid,
+                                        limits=self.controller.config.limits)
         except ma.SetpointError:
             self.stats.setpoints_refused += 1
-            return
+            return False
         self._out.append(msg)
         self.stats.setpoints_sent += 1
+        self.applied = (speed, rate)
+        return True
+
+    # -- failsafes and reports ---------------------------------------------------
+    def _separation_factor(self, t: float, pos, yaw: float) -> float:
+        """1 = free; (0, 1) = slowed; 0 = stopped: the nearest fleet vehicle ahead, by distance."""
+        c = self.config
+        if c.min_separation_m <= 0.0:
+            return 1.0
+        fwd = (math.cos(yaw), math.sin(yaw))
+        nearest = math.inf
+        for t_rx, p in self.others.values():
+            if t - t_rx > OTHERS_FRESH_S:
+                continue
+            dn, de = float(p[0] - pos[0]), float(p[1] - pos[1])
+            if dn * fwd[0] + de * fwd[1] > 0.0:             # only a vehicle ahead makes us yield
+                nearest = min(nearest, math.hypot(dn, de))
+        lo, hi = c.min_separation_m, c.slow_distance_m
+        factor = 1.0 if nearest >= hi else 0.0 if nearest <= lo else (nearest - lo) / (hi - lo)
+        if (factor < 1.0) != self._separation:
+            self._separation = factor < 1.0
+            if self._separation:
+                self._say(f"mpf: separation {nearest:.1f} m: slowing", M.MAV_SEVERITY_WARNING)
+            else:
+                self._say("mpf: separation restored")
+        return factor
+
+    def _check_effect(self, t: float, speed: float, rate: float) -> None:
+        """Guided setpoints are never acknowledged: compare what the vehicle does with what it is told."""
+        c = self.config
+        self._check.append((t, speed, rate, *self._achieved))
+        while self._check and self._check[0][0] < t - c.setpoint_check_s:
+            self._check.popleft()
+        if self._check_reported or t - self._engaged_t < 2.0 * c.setpoint_check_s:
+            return
+        rows = np.array(self._check)
+        cmd_v, cmd_r = rows[:, 1].mean(), np.abs(rows[:, 2]).mean()
+        ach_v, ach_r = rows[:, 3].mean(), np.abs(rows[:, 4]).mean()
+        what = []
+        if cmd_v > 0.5 and ach_v < 0.3 * cmd_v:
+            what.append(f"speed {ach_v:.2f}/{cmd_v:.2f} m/s")
+        if cmd_r > 0.1 and ach_r < 0.3 * cmd_r:
+            what.append(f"turn {ach_r:.2f}/{cmd_r:.2f} rad/s")
+        if what:
+            self._check_reported = True
+            self.stats.ignored_setpoint_reports += 1
+            self._say("mpf: vehicle ignores setpoints: " + ", ".join(what), M.MAV_SEVERITY_WARNING)
+
+    def _report_neighbours(self, t: float) -> None:
+        live = set(self.controller.neighbours.estimates(t))
+        for j in sorted(self._live_neighbours - live):
+            self._say(f"mpf: neighbour {j} silent: dropped", M.MAV_SEVERITY_NOTICE)
+        for j in sorted(live - self._live_neighbours):
+            self._say(f"mpf: neighbour {j} heard: joined")
+        self._live_neighbours = live
+
+    def _operator_values(self, t: float) -> None:
+        if t + 1e-9 < self._next_op:
+            return
+        self._next_op = t + self.config.operator_period_s
+        t_ms = int(t * 1000) & 0xFFFFFFFF
+        err = self.errors[-1][1] if self.errors else float("nan")
+        for name, value in ((b"mpf_err", err), (b"mpf_gamma", self.controller.gamma),
+                            (b"mpf_state", float(STATE_CODES[self.state]))):
+            if math.isfinite(value):
+                self._out.append(M.MAVLink_named_value_float_message(t_ms, name, float(value)))
+
+    def _neighbour_value(self, t: float) -> None:
+        c = self.config
+        if not c.neighbours or t + 1e-9 < self._next_nb:
+            return
+        self._next_nb = t + c.neighbour_period_s
+        offset = self.fleet_offset_s
+        t_fleet = t - offset if offset is not None else t
+        try:
+            self._out.append(ma.neighbour_message(self.controller.gamma, self.controller.gamma_dot, t_fleet))
+        except ma.SetpointError:
+            self.stats.setpoints_refused += 1
+
+
+def _mode_params(profile: Profile, hold: bool = False) -> tuple:
+    """DO_SET_MODE param2 (and for PX4 param3, the sub mode) for the guided or the hold mode."""
+    mode = profile.hold_mode if hold else profile.guided_mode
+    if profile.name == "px4_rover":
+        return (mode >> 16) & 0xFF, (mode >> 24) & 0xFF
+    return (mode,)

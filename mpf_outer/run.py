@@ -1,30 +1,41 @@
-"""``mpf-outer``: run one vehicle's node over a MAVLink connection.
+"""``mpf-outer``: run one vehicle's node over MAVLink.
 
-    mpf-outer run --connect udpout:127.0.0.1:5760 --sysid 1 --target-sysid 100
-                  --origin LAT,LON,ALT [--radius 25] [--phase-deg 0] [--law observer]
-                  [--auto-engage] [--speedup X] [--duration S] [--key PASSPHRASE]
+    mpf-outer run --fleet FLEET.toml --vehicle ID [--connect URL] [--target-connect URL] [--mesh URL]
+    mpf-outer run --connect URL --sysid 1 --target-sysid 100 --origin LAT,LON,ALT
+                  [--radius 25] [--phase-deg 0] [--law observer]
+    common:       [--profile auto] [--auto-engage] [--speedup X] [--duration S] [--key PASSPHRASE]
+                  [--log-dir DIR] [--dry-run] [--baud 57600]
 
-The connection string is pymavlink's (``udpin:``, ``udpout:``, ``tcp:``, a
-serial device with ``--baud``). One thread owns the connection: it reads,
-feeds the node (:class:`mpf_outer.node.NodeCore`), and writes what the node
-asks for, so pymavlink's non-thread-safe ``send`` is only ever called there.
+The first form is the node of one vehicle of a fleet file (the schema of
+``fleet/scenario.py``: its path, gains, neighbours, target and failsafes); the
+second builds a one-vehicle fleet from the flags. Connection strings are
+pymavlink's (``udpin:``, ``udpout:``, ``tcp:``, a serial device with ``--baud``).
+Links, each owned by the one thread that reads and writes them all:
+
+* the vehicle's (``--connect`` or ``vehicles[k].connection``): telemetry in,
+  setpoints and commands out;
+* the target's (``--target-connect`` or ``target.connection``), when it is
+  not on the vehicle's link;
+* the mesh (``--mesh`` or ``communication.connection``): the link the nodes
+  share, e.g. a mavlink-router endpoint; neighbour path variables go out on it
+  (else on the vehicle's link, which an autopilot forwards) and other vehicles'
+  positions come in for the separation failsafe.
 
 Clock: monotonic time times ``--speedup`` (give the SITL's speed-up so the
-node runs in simulation time); 1 on hardware. This is the first cut of the
-node's shell (issue 4): the fleet file, failsafes beyond the engage logic,
-logs and the operator view come next.
+node runs in simulation time); 1 on hardware.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import os
 import signal
 import sys
 import time
 
-from .errors import MpfError
+from .errors import ConfigError, MpfError
 
 
 def _floats(text: str, n: int, what: str) -> list[float]:
@@ -37,9 +48,21 @@ def _floats(text: str, n: int, what: str) -> list[float]:
     return vals
 
 
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
 CSV_FIELDS = ("t_s", "state", "mode", "speed_cmd_ms", "yaw_rate_cmd_rads", "law_speed_ms", "law_yaw_rate_rads",
               "e_x_m", "e_y_m", "gamma_m", "gamma_dot_ms", "v_r_ms", "g_e_ms", "g_w_ms",
-              "d_v_hat_n_ms", "d_v_hat_e_ms", "d_w_hat_rads", "saturated")
+              "d_v_hat_n_ms", "d_v_hat_e_ms", "d_w_hat_rads", "saturated", "pos_n_m", "pos_e_m",
+              "heading_unwrapped_rad", "target_n_m", "target_e_m", "target_yaw_rad", "target_vn_ms",
+              "target_ve_ms", "target_yaw_rate_rads", "neighbours", "separation")
 
 
 class TlogWriter:
@@ -56,121 +79,218 @@ class TlogWriter:
 
 
 def _csv_row(t: float, node) -> list:
+    nan = float("nan")
     sp = node.last_setpoint
-    e = sp.e_body_m or (float("nan"),) * 2
-    d_v = sp.d_v_hat_ned_ms or (float("nan"),) * 2
-    d_w = sp.d_w_hat_rads or (float("nan"),)
-    return [f"{t:.3f}", node.state, sp.mode, sp.speed_ms, sp.yaw_rate_rads, sp.law_speed_ms,
-            (sp.law_rates_rads or (float("nan"),))[-1], e[0], e[1], sp.gamma, sp.gamma_dot, sp.v_r, sp.g_e,
-            sp.g_w, d_v[0], d_v[1], d_w[-1], int(sp.saturated)]
+    e = sp.e_body_m or (nan,) * 2
+    d_v = sp.d_v_hat_ned_ms or (nan,) * 2
+    d_w = sp.d_w_hat_rads or (nan,)
+    pos = node.pose[1] if node.pose is not None else (nan, nan)
+    est = node.estimator.estimate(t)
+    tgt = (nan,) * 6 if est is None else (*est.pos_ned_m[:2], est.yaw_rad, *est.vel_ned_ms[:2], est.yaw_rate_rads)
+    speed, rate = node.applied
+    return [f"{t:.3f}", node.state, sp.mode, speed, rate, sp.law_speed_ms,
+            (sp.law_rates_rads or (nan,))[-1], e[0], e[1], sp.gamma, sp.gamma_dot, sp.v_r, sp.g_e,
+            sp.g_w, d_v[0], d_v[1], d_w[-1], int(sp.saturated), pos[0], pos[1], node.heading_unwrapped_rad,
+            *tgt, len(node.controller.neighbours.estimates(t)), int(node._separation)]
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mpf-outer", description="CMPF outer loop for one vehicle over MAVLink")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run the node")
-    r.add_argument("--connect", required=True, help="pymavlink connection string, e.g. udpout:127.0.0.1:5760")
+    r = sub.add_parser("run", help="run the node of one vehicle", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    f = r.add_argument_group("from a fleet file")
+    f.add_argument("--fleet", metavar="FLEET.toml", help="a fleet file or built-in scenario (see mpf-fleet scenarios)")
+    f.add_argument("--vehicle", type=int, metavar="ID", help="the vehicle's id in the fleet file (its system id)")
+    s = r.add_argument_group("without a fleet file")
+    s.add_argument("--sysid", type=int, help="the vehicle's system id")
+    s.add_argument("--target-sysid", type=int, default=100)
+    s.add_argument("--origin", type=lambda x: _floats(x, 3, "--origin"), metavar="LAT,LON,ALT",
+                   help="the fleet's geodetic origin")
+    s.add_argument("--radius", type=_positive, default=25.0, help="circle radius around the target, m")
+    s.add_argument("--phase-deg", type=float, default=0.0)
+    s.add_argument("--law", choices=("nominal", "sliding", "observer"), default="observer")
+    r.add_argument("--connect", help="the vehicle's link (pymavlink string, e.g. udpout:127.0.0.1:5760)")
+    r.add_argument("--target-connect", default=None, help="a link for the target's messages (default: vehicle's)")
+    r.add_argument("--mesh", default=None, help="the nodes' shared link (neighbour messages, other vehicles)")
     r.add_argument("--baud", type=int, default=57600)
-    r.add_argument("--sysid", type=int, required=True, help="the vehicle's system id")
-    r.add_argument("--target-sysid", type=int, required=True)
-    r.add_argument("--origin", type=lambda s: _floats(s, 3, "--origin"), required=True, metavar="LAT,LON,ALT")
-    r.add_argument("--radius", type=float, default=25.0, help="circle radius around the target, m")
-    r.add_argument("--phase-deg", type=float, default=0.0)
-    r.add_argument("--law", choices=("nominal", "sliding", "observer"), default="observer")
+    r.add_argument("--profile", default=None, help="auto (from the heartbeat), ardupilot_rover, ardusub, px4_rover")
     r.add_argument("--auto-engage", action="store_true", help="set GUIDED and arm (default: wait for an operator)")
-    r.add_argument("--speedup", type=float, default=1.0, help="the SITL's speed-up (node clock), 1 on hardware")
-    r.add_argument("--duration", type=float, default=None, help="stop after S seconds of node time")
-    r.add_argument("--key", default=None, help="MAVLink 2 signing passphrase")
+    r.add_argument("--speedup", type=_positive, default=1.0, help="the SITL's speed-up (node clock), 1 on hardware")
+    r.add_argument("--duration", type=_positive, default=None, help="stop after S seconds of node time")
+    r.add_argument("--key", default=None, help="MAVLink 2 signing passphrase (its SHA-256 is the key)")
     r.add_argument("--log-dir", default=None, metavar="DIR",
-                   help="write DIR/node<sysid>.tlog (everything sent and received) and DIR/node<sysid>.csv")
-    r.add_argument("--target-connect", default=None,
-                   help="a second connection for the target's messages (default: the vehicle's)")
+                   help="write DIR/node<id>.tlog (everything sent and received) and DIR/node<id>.csv")
+    r.add_argument("--dry-run", action="store_true",
+                   help="connect and print what would be sent, sending only the node's HEARTBEAT")
     return p
+
+
+def _scenario(args):
+    """The fleet file, or a one-vehicle fleet built from the flags (one schema either way)."""
+    from fleet.scenario import load_scenario, scenario_from_dict   # the fleet file's one schema
+
+    if args.fleet:
+        if args.vehicle is None:
+            raise ConfigError("--fleet needs --vehicle ID")
+        if args.sysid is not None or args.origin is not None:
+            raise ConfigError("--sysid / --origin come from the fleet file with --fleet")
+        return load_scenario(args.fleet), args.vehicle
+    if args.sysid is None or args.origin is None or args.connect is None:
+        raise ConfigError("give --fleet FLEET.toml --vehicle ID, or --connect, --sysid and --origin")
+    rho, obs = {"nominal": (0.0, False), "sliding": (0.2, False), "observer": (0.2, True)}[args.law]
+    lat, lon, alt = args.origin
+    d = {"name": f"vehicle-{args.sysid}", "origin": {"lat_deg": lat, "lon_deg": lon, "alt_m": alt},
+         "target": {"type": "external", "sysid": args.target_sysid},
+         "controller": {"rho_ms": rho, "observer": obs},
+         "vehicles": [{"id": args.sysid, "connection": args.connect,
+                       "path": {"type": "circle", "radius_m": args.radius, "phase_deg": args.phase_deg}}]}
+    return scenario_from_dict(d), args.sysid
+
+
+class Link:
+    """One pymavlink connection and its role; only the node's loop thread touches it."""
+
+    def __init__(self, role: str, url: str, args, sysid: int, compid: int):
+        from pymavlink import mavutil
+
+        self.role, self.url = role, url
+        try:
+            self.conn = mavutil.mavlink_connection(url, baud=args.baud, source_system=sysid,
+                                                   source_component=compid, dialect="ardupilotmega")
+        except Exception as exc:             # pymavlink raises bare OSErrors / serial errors
+            raise MpfError(f"{role} link {url!r}: {exc}") from None
+        if args.key:
+            import hashlib
+            self.conn.setup_signing(hashlib.sha256(args.key.encode()).digest(), sign_outgoing=True)
+        self.bad = 0                         # BAD_DATA: corrupt, foreign, unsigned or wrongly signed
+
+    def read(self):
+        while True:
+            try:
+                msg = self.conn.recv_match(blocking=False)
+            except Exception:                # a hostile datagram must not stop the loop
+                self.bad += 1
+                continue
+            if msg is None:
+                return
+            if msg.get_type() == "BAD_DATA":
+                self.bad += 1
+                continue
+            yield msg
+
+
+def _route(kind: str, links: dict) -> list:
+    if kind == "HEARTBEAT":                  # on every link: a udpin peer learns us from it
+        return list(links.values())
+    if kind == "DEBUG_VECT" and "mesh" in links:
+        return [links["mesh"]]
+    return [links["vehicle"]]
+
+
+class DryRunPrinter:
+    """What a dry run would have sent: every command and text, setpoints once a second."""
+
+    def __init__(self):
+        self._last = {}
+
+    def __call__(self, t: float, msg) -> None:
+        kind = msg.get_type()
+        if kind in ("SET_POSITION_TARGET_LOCAL_NED", "NAMED_VALUE_FLOAT", "DEBUG_VECT") \
+                and t - self._last.get(kind, -math.inf) < 1.0:
+            return
+        self._last[kind] = t
+        print(f"t={t:8.1f} s  dry-run, not sent: {msg}", flush=True)
 
 
 def run(args) -> int:
     os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
+    from fleet.nodes import node_for, node_links
 
-    from .config import ControllerConfig
-    from .controller import CmpfController
-    from .estimator import TargetEstimator
-    from .node import NODE_COMPID, NodeConfig, NodeCore
-    from .paths import Circle
+    from .node import NODE_COMPID
 
-    if not (args.speedup > 0 and math.isfinite(args.speedup)):
-        raise MpfError("--speedup: must be a positive number")
-    rho, obs = {"nominal": (0.0, False), "sliding": (0.2, False), "observer": (0.2, True)}[args.law]
-    ctrl = CmpfController(ControllerConfig(rho_ms=rho, observer=obs),
-                          Circle(radius_m=args.radius, phase_rad=math.radians(args.phase_deg)), vehicle_id=args.sysid)
-    node = NodeCore(NodeConfig(vehicle_sysid=args.sysid, target_sysid=args.target_sysid, origin=tuple(args.origin),
-                               auto_engage=args.auto_engage), ctrl, TargetEstimator())
-    conns = []
-    for url in [args.connect] + ([args.target_connect] if args.target_connect else []):
-        c = mavutil.mavlink_connection(url, baud=args.baud, source_system=args.sysid,
-                                       source_component=NODE_COMPID, dialect="ardupilotmega")
-        if args.key:
-            import hashlib
-            c.setup_signing(hashlib.sha256(args.key.encode()).digest(), sign_outgoing=True)
-        conns.append(c)
-    conn = conns[0]
+    scn, vid = _scenario(args)
+    node = node_for(scn, vid, auto_engage=True if args.auto_engage else None, profile=args.profile)
+    cfg = node.config
+    urls = node_links(scn, vid)
+    vehicle_url = args.connect or urls.vehicle
+    if vehicle_url == "sitl":
+        raise ConfigError(f"vehicle {vid}: connection is 'sitl' in the fleet file; give --connect "
+                          f"(mpf-fleet run assigns it)")
+    links = {"vehicle": Link("vehicle", vehicle_url, args, vid, NODE_COMPID)}
+    for role, url in (("target", args.target_connect or urls.target), ("mesh", args.mesh or urls.mesh)):
+        if url:
+            links[role] = Link(role, url, args, vid, NODE_COMPID)
+    print(f"mpf-outer: vehicle {vid} of {scn.name!r} on {vehicle_url}; target {cfg.target_sysid}; "
+          f"neighbours {list(cfg.neighbours) or 'none'}; profile {cfg.profile}"
+          f"{'; DRY RUN' if args.dry_run else ''}", flush=True)
+
     tlog = csv_writer = csv_fh = None
     if args.log_dir:
-        import csv
         os.makedirs(args.log_dir, exist_ok=True)
-        tlog = TlogWriter(os.path.join(args.log_dir, f"node{args.sysid}.tlog"))
-        csv_fh = open(os.path.join(args.log_dir, f"node{args.sysid}.csv"), "w", newline="")
+        tlog = TlogWriter(os.path.join(args.log_dir, f"node{vid}.tlog"))
+        csv_fh = open(os.path.join(args.log_dir, f"node{vid}.csv"), "w", newline="")
         csv_writer = csv.writer(csv_fh)
         csv_writer.writerow(CSV_FIELDS)
+    dry = DryRunPrinter() if args.dry_run else None
     last_logged = None
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     mono0 = time.monotonic()
-    last_state = None
+    n_log = 0
+    t = 0.0
     try:
         while not stop:
             t = (time.monotonic() - mono0) * args.speedup
             if args.duration is not None and t >= args.duration:
                 break
-            for c in conns:
-                while True:
-                    msg = c.recv_match(blocking=False)
-                    if msg is None:
-                        break
-                    if msg.get_type() != "BAD_DATA":
-                        if tlog is not None:
-                            tlog.write(msg.get_msgbuf())
-                        node.handle(msg, t)
+            for link in links.values():
+                for msg in link.read():
+                    if tlog is not None:
+                        tlog.write(msg.get_msgbuf())
+                    if link.role != "vehicle" and msg.get_srcSystem() == vid and msg.get_srcComponent() == 1:
+                        continue             # our own autopilot, heard again through the mesh
+                    node.handle(msg, t)
             node.poll(t)
             for m in node.pop_outgoing():
-                # heartbeats on every link (a udpin peer learns us from them), the rest to the vehicle
-                for c in (conns if m.get_type() == "HEARTBEAT" else conns[:1]):
-                    c.mav.send(m)
+                kind = m.get_type()
+                if dry is not None and kind != "HEARTBEAT":
+                    dry(t, m)
+                    continue
+                for link in _route(kind, links):
+                    link.conn.mav.send(m)
                     if tlog is not None:
                         tlog.write(m.get_msgbuf())
             if csv_writer is not None and node.last_setpoint is not None and node.last_setpoint is not last_logged:
                 last_logged = node.last_setpoint
                 csv_writer.writerow(_csv_row(t, node))
-            if node.state != last_state:
-                last_state = node.state
-                print(f"t={t:8.1f} s  {node.log[-1] if node.log else node.state}", flush=True)
+            while n_log < len(node.log):
+                print(f"t={t:8.1f} s  {node.log[n_log]}", flush=True)
+                n_log += 1
             # wake for the next control instant (node time runs `speedup` times faster than the wall)
             time.sleep(min(0.005, max(0.0005, (node.next_due - t) / args.speedup)))
     finally:
-        if node.state == "engaged":     # one zero setpoint on the way out
-            from . import mavlink_adapter as ma
-            zero = ma.rover_setpoint(0.0, 0.0, int(t * 1000), args.sysid)
-            conn.mav.send(zero)
+        if node.state == "engaged" and dry is None:     # one zero setpoint on the way out
+            zero = node.profile.setpoint(0.0, 0.0, node.pose[2], int(t * 1000), vid)
+            links["vehicle"].conn.mav.send(zero)
             if tlog is not None:
                 tlog.write(zero.get_msgbuf())
             print("stopping: sent one zero setpoint", flush=True)
-        for c in conns:
-            c.close()
+        for link in links.values():
+            link.conn.close()
+        if tlog is not None:
+            tlog.close()
+        if csv_fh is not None:
+            csv_fh.close()
     recent = [e for tt, e in node.errors if tt >= t - 100.0]
     err = f"{max(recent):.2f} m" if recent else "n/a"
-    print(f"setpoints sent {node.stats.setpoints_sent}, refused {node.stats.setpoints_refused}, "
-          f"target fixes {node.stats.target_fixes}, max MPF error (estimated) over the last 100 s {err}", flush=True)
+    st = node.stats
+    print(f"setpoints sent {st.setpoints_sent}, refused {st.setpoints_refused}, "
+          f"target fixes {st.target_fixes}, max MPF error (estimated) over the last 100 s {err}", flush=True)
+    print(f"neighbour values {st.neighbour_messages} (rejected {st.neighbour_rejected}), ignored {st.ignored}, "
+          f"bad data {sum(link.bad for link in links.values())}, separation steps {st.separation_steps}",
+          flush=True)
     return 0
 
 

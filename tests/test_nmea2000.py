@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from mpf_outer.errors import MpfError
-from sitl.nmea2000 import (
+from mpf_outer.nmea2000 import (
     ANGLE_RES_RAD,
     LATLON_RES_DEG,
     PGN_COG_SOG_RAPID,
@@ -39,7 +39,6 @@ from sitl.nmea2000 import (
     TARGET_PGNS,
     DecoderStats,
     Nmea2000Error,
-    Nmea2000Publisher,
     TargetFix,
     TargetFixDecoder,
     can_id,
@@ -47,6 +46,7 @@ from sitl.nmea2000 import (
     ned_from_geodetic,
     target_pgns,
 )
+from sitl.nmea2000 import Nmea2000Publisher
 from sitl.target import TargetTruth
 
 ORIGIN = (41.185, -8.705, 0.0)  # Leixoes, Porto
@@ -485,7 +485,6 @@ MULTICAST_TRUTH = dict(t=3.0, pos=[-40.0, 65.0], yaw=math.radians(200.0), vel=[-
 PUBLISHER_CODE = r"""
 import json, sys, time
 import numpy as np
-from sitl.nmea2000 import Nmea2000Publisher
 from sitl.target import TargetTruth
 a = json.loads(sys.argv[1])
 tr = TargetTruth(a["t"], np.array(a["pos"]), a["yaw"], np.array(a["vel"]), a["rate"])
@@ -501,7 +500,7 @@ HARNESS_CODE = r"""
 import json, os, subprocess, sys, time
 from dataclasses import asdict
 import can
-from sitl.nmea2000 import TargetFixDecoder
+from mpf_outer.nmea2000 import TargetFixDecoder
 a = json.loads(os.environ["MPF_N2K_ARGS"])
 out = {"fix": None}
 bus = can.Bus(interface="udp_multicast", channel=a["group"], fd=False)

@@ -68,7 +68,10 @@ def test_waits_for_the_operator_then_follows_the_moving_path():
     assert len(hb) == pytest.approx(20, abs=1)
     intervals = [m for _, m in lp.to_vehicle if m.get_type() == "COMMAND_LONG"
                  and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
-    assert {m.param1 for m in intervals} == {M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE}
+    # one request per stream, each acknowledged (so never resent, no REQUEST_DATA_STREAM fallback)
+    assert sorted(m.param1 for m in intervals) == sorted([M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE,
+                                                          M.MAVLINK_MSG_ID_SYSTEM_TIME])
+    assert not any(m.get_type() == "REQUEST_DATA_STREAM" for _, m in lp.to_vehicle)
     lp.vehicle.set_mode(GUIDED)                 # the operator
     lp.vehicle.armed = True
     lp.run(300.0)
@@ -149,7 +152,7 @@ def test_target_lost_failsafe(action):
     lp.vehicle.set_mode(GUIDED)
     lp.vehicle.armed = True
     lp.run(80.0)
-    assert any("target lost" in s for s in lp.node.log)
+    assert any("target silent: " + action in s for s in lp.node.log)
     if action == "hold":
         sps = [m for t, m in lp.setpoints_since(70.0)]
         assert sps and all(m.vx == 0.0 and m.yaw_rate == 0.0 for m in sps)   # zero-speed setpoints
