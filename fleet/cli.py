@@ -3,6 +3,8 @@
     mpf-fleet sim SCENARIO [--seed N] [--duration S] [--json FILE] [--noise-free]
     mpf-fleet paper [--seeds N] [--duration S] [--workers N] [--json FILE]
     mpf-fleet scenarios
+    mpf-fleet sitl SCENARIO [--port P] [--speedup X] [--duration S] [--out HOST:PORT] [--key K]
+    mpf-fleet hub [--port P]
 
 SCENARIO is a built-in name (``mpf-fleet scenarios`` lists them) or a fleet
 file path. Exit status: 0 on success, 2 on a bad argument or fleet file, 1 when
@@ -98,6 +100,67 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+def cmd_sitl(args) -> int:
+    """The SITL vehicles and target of a fleet file, on UDP ports from --port (what `mpf-sitl` is for one)."""
+    import signal
+
+    from sitl.server import SitlServer, signing_key
+
+    from .loopback import sitl_endpoints
+    from .scenario import load_scenario
+
+    scn = load_scenario(args.scenario)
+    eps = sitl_endpoints(scn, args.port, args.bind, tuple(args.out), signing_key(args.key) if args.key else None)
+    server = SitlServer(eps, speedup=args.speedup)
+    try:
+        server.open()
+    except OSError as exc:
+        raise MpfError(f"cannot open the SITL's UDP ports: {exc}") from None
+    for ep in eps:
+        print(f"{'target ' if ep is eps[-1] else 'vehicle'} sysid {ep.sysid:3d} on udp {ep.bind_host}:{ep.port}",
+              flush=True)
+    signal.signal(signal.SIGINT, server.stop)
+    signal.signal(signal.SIGTERM, server.stop)
+    try:
+        server.run(duration_s=args.duration)
+    finally:
+        server.close()
+    return 0
+
+
+def cmd_hub(args) -> int:
+    """A MAVLink UDP hub for the nodes (the part mavlink-router plays in the field)."""
+    import signal
+
+    from .loopback import Hub
+
+    hub = Hub(args.port, args.bind)
+    print(f"hub on udp {args.bind}:{hub.port}", flush=True)
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    try:
+        while not stop:
+            hub.poll(0.1)
+    finally:
+        hub.close()
+    print(f"hub: {hub.datagrams} datagrams from {len(hub.peers)} peers", flush=True)
+    return 0
+
+
+def _hostport(text: str):
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _port(text: str) -> int:
+    if not text.isdigit() or not 0 <= int(text) < 65536:
+        raise argparse.ArgumentTypeError(f"expected a UDP port 0..65535, got {text!r}")
+    return int(text)
+
+
 def _positive_float(text: str) -> float:
     try:
         v = float(text)
@@ -136,6 +199,20 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--json", metavar="FILE")
     pp.set_defaults(func=cmd_paper)
     sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
+    st = sub.add_parser("sitl", help="the SITL vehicles and target of a fleet file, over MAVLink/UDP")
+    st.add_argument("scenario")
+    st.add_argument("--port", type=_port, default=5760, help="first vehicle's UDP port; the target after the last")
+    st.add_argument("--bind", default="127.0.0.1")
+    st.add_argument("--speedup", type=_positive_float, default=1.0)
+    st.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S simulated seconds")
+    st.add_argument("--out", type=_hostport, action="append", default=[], metavar="HOST:PORT",
+                    help="also stream every vehicle's and the target's messages to HOST:PORT (e.g. a hub)")
+    st.add_argument("--key", metavar="PASSPHRASE", help="MAVLink 2 signing passphrase")
+    st.set_defaults(func=cmd_sitl)
+    hb = sub.add_parser("hub", help="a MAVLink UDP hub: every datagram to every other peer")
+    hb.add_argument("--port", type=_port, default=14600)
+    hb.add_argument("--bind", default="127.0.0.1")
+    hb.set_defaults(func=cmd_hub)
     return p
 
 

@@ -224,7 +224,11 @@ class NodeCore:
     @property
     def next_due(self) -> float:
         """The next instant :meth:`poll` has something to do (the shell may sleep until then)."""
-        return min(self._next_hb, self._next_ctrl if self.state in ("engaged", "wait_guided") else self._next_hb)
+        streaming = self.state == "engaged" or (self.state == "wait_guided" and self.profile.stream_before_mode)
+        due = min(self._next_hb, self._next_ctrl) if streaming else self._next_hb
+        if self._pending is not None:
+            due = min(due, self._pending.t_sent + self.config.command_retry_s)
+        return due
 
     @property
     def fleet_offset_s(self) -> float | None:

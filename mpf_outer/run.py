@@ -31,6 +31,7 @@ import argparse
 import csv
 import math
 import os
+import select
 import signal
 import sys
 import time
@@ -58,7 +59,7 @@ def _positive(text: str) -> float:
     return v
 
 
-CSV_FIELDS = ("t_s", "state", "mode", "speed_cmd_ms", "yaw_rate_cmd_rads", "law_speed_ms", "law_yaw_rate_rads",
+CSV_FIELDS = ("t_s", "t_fleet_s", "state", "mode", "speed_cmd_ms", "yaw_rate_cmd_rads", "law_speed_ms", "law_yaw_rate_rads",
               "e_x_m", "e_y_m", "gamma_m", "gamma_dot_ms", "v_r_ms", "g_e_ms", "g_w_ms",
               "d_v_hat_n_ms", "d_v_hat_e_ms", "d_w_hat_rads", "saturated", "pos_n_m", "pos_e_m",
               "heading_unwrapped_rad", "target_n_m", "target_e_m", "target_yaw_rad", "target_vn_ms",
@@ -88,7 +89,9 @@ def _csv_row(t: float, node) -> list:
     est = node.estimator.estimate(t)
     tgt = (nan,) * 6 if est is None else (*est.pos_ned_m[:2], est.yaw_rad, *est.vel_ned_ms[:2], est.yaw_rate_rads)
     speed, rate = node.applied
-    return [f"{t:.3f}", node.state, sp.mode, speed, rate, sp.law_speed_ms,
+    offset = node.fleet_offset_s
+    t_fleet = f"{t - offset:.3f}" if offset is not None else ""
+    return [f"{t:.3f}", t_fleet, node.state, sp.mode, speed, rate, sp.law_speed_ms,
             (sp.law_rates_rads or (nan,))[-1], e[0], e[1], sp.gamma, sp.gamma_dot, sp.v_r, sp.g_e,
             sp.g_w, d_v[0], d_v[1], d_w[-1], int(sp.saturated), pos[0], pos[1], node.heading_unwrapped_rad,
             *tgt, len(node.controller.neighbours.estimates(t)), int(node._separation)]
@@ -237,6 +240,8 @@ def run(args) -> int:
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    fds = [link.conn.fd for link in links.values() if getattr(link.conn, "fd", None) is not None]
+    polled = len(fds) < len(links)
     mono0 = time.monotonic()
     n_log = 0
     t = 0.0
@@ -268,8 +273,15 @@ def run(args) -> int:
             while n_log < len(node.log):
                 print(f"t={t:8.1f} s  {node.log[n_log]}", flush=True)
                 n_log += 1
-            # wake for the next control instant (node time runs `speedup` times faster than the wall)
-            time.sleep(min(0.005, max(0.0005, (node.next_due - t) / args.speedup)))
+            # sleep until a datagram arrives or the node has something due (node time runs `speedup`
+            # times faster than the wall); links without a file descriptor are polled every 5 ms
+            wait = min(0.05, max(0.0, (node.next_due - t) / args.speedup))
+            if polled:
+                wait = min(wait, 0.005)
+            if fds:
+                select.select(fds, [], [], wait)
+            else:
+                time.sleep(wait)
     finally:
         if node.state == "engaged" and dry is None:     # one zero setpoint on the way out
             zero = node.profile.setpoint(0.0, 0.0, node.pose[2], int(t * 1000), vid)

@@ -1,0 +1,108 @@
+"""The pieces of a loopback fleet on 127.0.0.1: the SITL of a fleet file, and a
+MAVLink hub the nodes share (the part mavlink-router plays in the field).
+
+:func:`sitl_endpoints` builds, from the fleet file's one schema, a SITL vehicle
+per ``[[vehicles]]`` entry (its start pose, vehicle model and the scenario's
+current, with the fleet origin as home) and the target (its model, fix period,
+noise and loss), each on its own UDP port.
+
+:class:`Hub` is a UDP hub: every datagram a peer sends goes to every other peer
+it has heard from, whole and unparsed, as mavlink-router's UDP server
+endpoints forward broadcast traffic. Nodes reach each other through it, and
+with the SITL's ``--out`` pointed at it they hear every vehicle's position.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import threading
+
+import numpy as np
+
+from mpf_outer.errors import ConfigError
+from sitl.params import Params
+from sitl.rover import RoverVehicle, StartPose
+from sitl.server import Endpoint
+from sitl.target_link import TargetBroadcaster
+
+from .nodes import geodetic_origin
+from .scenario import Scenario
+
+
+def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", outs: tuple = (),
+                   key: bytes | None = None) -> list[Endpoint]:
+    """SITL vehicles (ports ``base_port + k``) and the target (``base_port + N``); 0 = any free port."""
+    if scn.target is None:
+        raise ConfigError("target.type: 'external' has no model to run in the SITL")
+    if scn.dim != 2:
+        raise ConfigError("dim = 3: the SITL vehicle is a planar Rover/Boat")
+    home = geodetic_origin(scn)
+    eps = []
+    for k, v in enumerate(scn.vehicles):
+        if not 1 <= v.id <= 255:
+            raise ConfigError(f"vehicles[{k}].id: {v.id} is not a MAVLink system id (1..255)")
+        veh = RoverVehicle(sysid=v.id, home=home, start=StartPose(v.start_pos_ned_m[0], v.start_pos_ned_m[1],
+                                                                  v.start_yaw_rad),
+                           vehicle=v.model, current=scn.current, params=Params({"FRAME_CLASS": 2}),
+                           rng=np.random.default_rng(scn.seed * 1000 + v.id))
+        eps.append(Endpoint(veh, v.id, 0 if base_port == 0 else base_port + k, bind, outs, key))
+    f = scn.fixes
+    tgt = TargetBroadcaster(scn.target_link.sysid, home, scn.target, period_s=f.period_s, pos_noise_m=f.pos_noise_m,
+                            heading_noise_rad=math.radians(f.heading_noise_deg), dropout=f.loss,
+                            rng=np.random.default_rng(scn.seed * 1000))
+    eps.append(Endpoint(tgt, tgt.sysid, 0 if base_port == 0 else base_port + len(scn.vehicles), bind, outs, key))
+    return eps
+
+
+class Hub:
+    """A UDP hub on ``bind:port`` (0 = a free port): each datagram to every other known peer."""
+
+    def __init__(self, port: int = 0, bind: str = "127.0.0.1"):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((bind, port))
+        self.port = self.sock.getsockname()[1]
+        self.peers: list = []
+        self.datagrams = 0
+        self.send_errors = 0
+        self._stop = threading.Event()
+        self._thread = None
+
+    def poll(self, timeout_s: float = 0.05) -> None:
+        """Forward whatever has arrived, waiting at most ``timeout_s`` for the first datagram."""
+        ready, _, _ = select.select([self.sock], [], [], timeout_s)
+        while ready:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, ConnectionRefusedError):
+                break
+            self.datagrams += 1
+            if addr not in self.peers:
+                self.peers.append(addr)
+            for peer in self.peers:
+                if peer != addr:
+                    try:
+                        self.sock.sendto(data, peer)
+                    except OSError:      # a peer gone away (ICMP unreachable), a full buffer
+                        self.send_errors += 1
+            ready, _, _ = select.select([self.sock], [], [], 0.0)
+
+    def start(self) -> "Hub":
+        """Run in a daemon thread until :meth:`close`."""
+        def loop():
+            while not self._stop.is_set():
+                self.poll()
+        self._thread = threading.Thread(target=loop, name=f"hub:{self.port}", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.sock.close()
+
+
+__all__ = ["sitl_endpoints", "Hub"]
