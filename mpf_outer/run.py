@@ -104,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     f = r.add_argument_group("from a fleet file")
     f.add_argument("--fleet", metavar="FLEET.toml", help="a fleet file or built-in scenario (see mpf-fleet scenarios)")
-    f.add_argument("--vehicle", type=int, metavar="ID", help="the vehicle's id in the fleet file (its system id)")
+    f.add_argument("--vehicle", metavar="ID", help="the vehicle's id in the fleet file (its system id); "
+                                                   "ID,ID,... or 'all' runs several nodes in this one process")
     s = r.add_argument_group("without a fleet file")
     s.add_argument("--sysid", type=int, help="the vehicle's system id")
     s.add_argument("--target-sysid", type=int, default=100)
@@ -138,7 +139,7 @@ def _scenario(args):
             raise ConfigError("--fleet needs --vehicle ID")
         if args.sysid is not None or args.origin is not None:
             raise ConfigError("--sysid / --origin come from the fleet file with --fleet")
-        return load_scenario(args.fleet), args.vehicle
+        return load_scenario(args.fleet), None
     if args.sysid is None or args.origin is None or args.connect is None:
         raise ConfigError("give --fleet FLEET.toml --vehicle ID, or --connect, --sysid and --origin")
     rho, obs = {"nominal": (0.0, False), "sliding": (0.2, False), "observer": (0.2, True)}[args.law]
@@ -206,76 +207,166 @@ class DryRunPrinter:
         print(f"t={t:8.1f} s  dry-run, not sent: {msg}", flush=True)
 
 
-def run(args) -> int:
-    os.environ["MAVLINK20"] = "1"
+class NodeShell:
+    """One node with its links and logs: reads every link, feeds the node, sends what it asks for.
+
+    ``latency`` (a list), when given, collects the wall time from the loop's
+    wake-up on a datagram carrying a new own pose to the setpoint computed
+    from it leaving (``bench/latency.py``).
+    """
+
+    def __init__(self, node, links: dict, *, log_dir=None, dry_run=False, latency=None):
+        self.node, self.links = node, links
+        self.vid = node.config.vehicle_sysid
+        self.dry = DryRunPrinter() if dry_run else None
+        self.latency = latency
+        self.tlog = self._csv_fh = self._csv = None
+        if log_dir:
+            os.makedirs(log_dir, exist_ok=True)
+            self.tlog = TlogWriter(os.path.join(log_dir, f"node{self.vid}.tlog"))
+            self._csv_fh = open(os.path.join(log_dir, f"node{self.vid}.csv"), "w", newline="")
+            self._csv = csv.writer(self._csv_fh)
+            self._csv.writerow(CSV_FIELDS)
+        self._last_logged = None
+        self._n_log = 0
+        self.prefix = ""                     # "[2] " when one process runs several nodes
+
+    @property
+    def fds(self) -> list:
+        return [link.conn.fd for link in self.links.values() if getattr(link.conn, "fd", None) is not None]
+
+    def service(self, t: float, t_wake: float | None = None) -> None:
+        node, vid = self.node, self.vid
+        poses = node.stats.poses
+        for link in self.links.values():
+            for msg in link.read():
+                if self.tlog is not None:
+                    self.tlog.write(msg.get_msgbuf())
+                if link.role != "vehicle" and msg.get_srcSystem() == vid and msg.get_srcComponent() == 1:
+                    continue                 # our own autopilot, heard again through the mesh
+                node.handle(msg, t)
+        new_pose = node.stats.poses > poses
+        node.poll(t)
+        for m in node.pop_outgoing():
+            kind = m.get_type()
+            if self.dry is not None and kind != "HEARTBEAT":
+                self.dry(t, m)
+                continue
+            for link in _route(kind, self.links):
+                link.conn.mav.send(m)
+                if self.tlog is not None:
+                    self.tlog.write(m.get_msgbuf())
+            if kind == "SET_POSITION_TARGET_LOCAL_NED" and new_pose and self.latency is not None \
+                    and t_wake is not None and node.state == "engaged":
+                self.latency.append(time.perf_counter() - t_wake)
+        sp = node.last_setpoint
+        if self._csv is not None and sp is not None and sp is not self._last_logged:
+            self._last_logged = sp
+            self._csv.writerow(_csv_row(t, node))
+        while self._n_log < len(node.log):
+            print(f"{self.prefix}t={t:8.1f} s  {node.log[self._n_log]}", flush=True)
+            self._n_log += 1
+
+    def close(self, t: float) -> None:
+        node = self.node
+        try:
+            if node.state == "engaged" and self.dry is None:     # one zero setpoint on the way out
+                zero = node.profile.setpoint(0.0, 0.0, node.pose[2], int(t * 1000), self.vid)
+                self.links["vehicle"].conn.mav.send(zero)
+                if self.tlog is not None:
+                    self.tlog.write(zero.get_msgbuf())
+                print(f"{self.prefix}stopping: sent one zero setpoint", flush=True)
+        finally:
+            for link in self.links.values():
+                link.conn.close()
+            if self.tlog is not None:
+                self.tlog.close()
+            if self._csv_fh is not None:
+                self._csv_fh.close()
+
+    def summary(self, t: float) -> str:
+        node, st = self.node, self.node.stats
+        recent = [e for tt, e in node.errors if tt >= t - 100.0]
+        err = f"{max(recent):.2f} m" if recent else "n/a"
+        return (f"{self.prefix}setpoints sent {st.setpoints_sent}, refused {st.setpoints_refused}, "
+                f"target fixes {st.target_fixes}, max MPF error (estimated) over the last 100 s {err}\n"
+                f"{self.prefix}neighbour values {st.neighbour_messages} (rejected {st.neighbour_rejected}), "
+                f"ignored {st.ignored}, bad data {sum(link.bad for link in self.links.values())}, "
+                f"separation steps {st.separation_steps}")
+
+
+def _vehicle_ids(text: str | None, scn) -> list:
+    if text is None:
+        return [scn.vehicles[0].id] if len(scn.vehicles) == 1 else []
+    if text == "all":
+        return [v.id for v in scn.vehicles]
+    try:
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--vehicle: an id, a comma-separated list of ids, or 'all'; got {text!r}") from None
+
+
+def open_shells(args, scn, ids, latency=None) -> list:
+    """A node and its links per vehicle id (each node speaks as its vehicle, component 191)."""
     from fleet.nodes import node_for, node_links
 
     from .node import NODE_COMPID
 
-    scn, vid = _scenario(args)
-    node = node_for(scn, vid, auto_engage=True if args.auto_engage else None, profile=args.profile)
-    cfg = node.config
-    urls = node_links(scn, vid)
-    vehicle_url = args.connect or urls.vehicle
-    if vehicle_url == "sitl":
-        raise ConfigError(f"vehicle {vid}: connection is 'sitl' in the fleet file; give --connect "
-                          f"(mpf-fleet run assigns it)")
-    links = {"vehicle": Link("vehicle", vehicle_url, args, vid, NODE_COMPID)}
-    for role, url in (("target", args.target_connect or urls.target), ("mesh", args.mesh or urls.mesh)):
-        if url:
-            links[role] = Link(role, url, args, vid, NODE_COMPID)
-    print(f"mpf-outer: vehicle {vid} of {scn.name!r} on {vehicle_url}; target {cfg.target_sysid}; "
-          f"neighbours {list(cfg.neighbours) or 'none'}; profile {cfg.profile}"
-          f"{'; DRY RUN' if args.dry_run else ''}", flush=True)
+    shells = []
+    try:
+        for vid in ids:
+            node = node_for(scn, vid, auto_engage=True if args.auto_engage else None, profile=args.profile)
+            urls = node_links(scn, vid)
+            vehicle_url = args.connect if args.connect and len(ids) == 1 else urls.vehicle
+            if vehicle_url == "sitl":
+                raise ConfigError(f"vehicle {vid}: connection is 'sitl' in the fleet file; give --connect "
+                                  f"(mpf-fleet run assigns it)")
+            links = {"vehicle": Link("vehicle", vehicle_url, args, vid, NODE_COMPID)}
+            shell = NodeShell(node, links, log_dir=args.log_dir, dry_run=args.dry_run, latency=latency)
+            shells.append(shell)
+            for role, url in (("target", args.target_connect or urls.target), ("mesh", args.mesh or urls.mesh)):
+                if url:
+                    links[role] = Link(role, url, args, vid, NODE_COMPID)
+            if len(ids) > 1:
+                shell.prefix = f"[{vid}] "
+            cfg = node.config
+            print(f"mpf-outer: vehicle {vid} of {scn.name!r} on {vehicle_url}; target {cfg.target_sysid}; "
+                  f"neighbours {list(cfg.neighbours) or 'none'}; profile {cfg.profile}"
+                  f"{'; DRY RUN' if args.dry_run else ''}", flush=True)
+    except BaseException:
+        for shell in shells:
+            shell.close(0.0)
+        raise
+    return shells
 
-    tlog = csv_writer = csv_fh = None
-    if args.log_dir:
-        os.makedirs(args.log_dir, exist_ok=True)
-        tlog = TlogWriter(os.path.join(args.log_dir, f"node{vid}.tlog"))
-        csv_fh = open(os.path.join(args.log_dir, f"node{vid}.csv"), "w", newline="")
-        csv_writer = csv.writer(csv_fh)
-        csv_writer.writerow(CSV_FIELDS)
-    dry = DryRunPrinter() if args.dry_run else None
-    last_logged = None
+
+def run(args) -> int:
+    os.environ["MAVLINK20"] = "1"
+    scn, _ = _scenario(args)
+    ids = _vehicle_ids(args.vehicle, scn) if args.fleet else [scn.vehicles[0].id]
+    if not ids:
+        raise ConfigError("--vehicle: the fleet has several vehicles; give an id, a list, or 'all'")
+    if args.connect and len(ids) > 1:
+        raise ConfigError("--connect names one vehicle's link; several nodes take theirs from the fleet file")
+    shells = open_shells(args, scn, ids)
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    fds = [link.conn.fd for link in links.values() if getattr(link.conn, "fd", None) is not None]
-    polled = len(fds) < len(links)
+    fds = [fd for sh in shells for fd in sh.fds]
+    polled = len(fds) < sum(len(sh.links) for sh in shells)
     mono0 = time.monotonic()
-    n_log = 0
     t = 0.0
     try:
         while not stop:
             t = (time.monotonic() - mono0) * args.speedup
             if args.duration is not None and t >= args.duration:
                 break
-            for link in links.values():
-                for msg in link.read():
-                    if tlog is not None:
-                        tlog.write(msg.get_msgbuf())
-                    if link.role != "vehicle" and msg.get_srcSystem() == vid and msg.get_srcComponent() == 1:
-                        continue             # our own autopilot, heard again through the mesh
-                    node.handle(msg, t)
-            node.poll(t)
-            for m in node.pop_outgoing():
-                kind = m.get_type()
-                if dry is not None and kind != "HEARTBEAT":
-                    dry(t, m)
-                    continue
-                for link in _route(kind, links):
-                    link.conn.mav.send(m)
-                    if tlog is not None:
-                        tlog.write(m.get_msgbuf())
-            if csv_writer is not None and node.last_setpoint is not None and node.last_setpoint is not last_logged:
-                last_logged = node.last_setpoint
-                csv_writer.writerow(_csv_row(t, node))
-            while n_log < len(node.log):
-                print(f"t={t:8.1f} s  {node.log[n_log]}", flush=True)
-                n_log += 1
-            # sleep until a datagram arrives or the node has something due (node time runs `speedup`
+            for sh in shells:
+                sh.service(t)
+            # sleep until a datagram arrives or a node has something due (node time runs `speedup`
             # times faster than the wall); links without a file descriptor are polled every 5 ms
-            wait = min(0.05, max(0.0, (node.next_due - t) / args.speedup))
+            due = min(sh.node.next_due for sh in shells)
+            wait = min(0.05, max(0.0, (due - t) / args.speedup))
             if polled:
                 wait = min(wait, 0.005)
             if fds:
@@ -283,26 +374,10 @@ def run(args) -> int:
             else:
                 time.sleep(wait)
     finally:
-        if node.state == "engaged" and dry is None:     # one zero setpoint on the way out
-            zero = node.profile.setpoint(0.0, 0.0, node.pose[2], int(t * 1000), vid)
-            links["vehicle"].conn.mav.send(zero)
-            if tlog is not None:
-                tlog.write(zero.get_msgbuf())
-            print("stopping: sent one zero setpoint", flush=True)
-        for link in links.values():
-            link.conn.close()
-        if tlog is not None:
-            tlog.close()
-        if csv_fh is not None:
-            csv_fh.close()
-    recent = [e for tt, e in node.errors if tt >= t - 100.0]
-    err = f"{max(recent):.2f} m" if recent else "n/a"
-    st = node.stats
-    print(f"setpoints sent {st.setpoints_sent}, refused {st.setpoints_refused}, "
-          f"target fixes {st.target_fixes}, max MPF error (estimated) over the last 100 s {err}", flush=True)
-    print(f"neighbour values {st.neighbour_messages} (rejected {st.neighbour_rejected}), ignored {st.ignored}, "
-          f"bad data {sum(link.bad for link in links.values())}, separation steps {st.separation_steps}",
-          flush=True)
+        for sh in shells:
+            sh.close(t)
+    for sh in shells:
+        print(sh.summary(t), flush=True)
     return 0
 
 
