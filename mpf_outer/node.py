@@ -209,7 +209,7 @@ class NodeCore:
         self._nb_clocks: dict = {}          # fallback per neighbour while the fleet time is unknown
         self._follow_target_t = -math.inf
         self.target_lost = False
-        self._target_why = ""
+        self._target_why = None
         self.others: dict = {}              # sysid -> (t_rx, pos_ned) of other fleet vehicles
         self._separation = False
         self._live_neighbours: set = set()
@@ -403,8 +403,8 @@ class NodeCore:
         fresh = self.pose is not None and t - self.pose[0] <= c.telemetry_timeout_s
         if self.state == "wait_position":
             need_time = bool(c.neighbours) and self.fleet_offset_s is None
-            if fresh and self.has_origin and not need_time:
-                self._set_state("wait_guided", "position, EKF origin and time valid")
+            if fresh and self.has_origin and not need_time and self._target_valid(t)[0] is not None:
+                self._set_state("wait_guided", "position, EKF origin, time and target valid")
             return
         prof = self.profile
         guided = prof.is_guided(self.vehicle_mode) and self.vehicle_armed
@@ -469,22 +469,32 @@ class NodeCore:
             self._enqueue(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self._pump_commands(t)
 
-    def _target_input(self, t: float):
+    def _target_valid(self, t: float):
+        """(estimate, None), or (None, why not): silent, or implausibly fast."""
         est = self.estimator.estimate(t)
-        why = "silent"
-        if est is not None and math.hypot(*est.vel_ned_ms[:2]) > self.config.target_max_speed_ms:
+        if est is None:
+            return None, "silent"
+        speed = math.hypot(*est.vel_ned_ms[:2])
+        if speed > self.config.target_max_speed_ms:
+            return None, f"implausible ({speed:.1f} m/s)"
+        return est, None
+
+    def _target_input(self, t: float):
+        est, why = self._target_valid(t)
+        if why is not None and why.startswith("implausible"):
             self.stats.target_implausible += 1
-            est, why = None, f"implausible ({math.hypot(*est.vel_ned_ms[:2]):.1f} m/s)"
-        if (est is None) != self.target_lost:
-            self.target_lost = est is None
-            if self.target_lost:
+        kind = None if why is None else why.split(" ")[0]          # "silent" / "implausible"
+        if kind != self._target_why:
+            self._target_why = kind
+            if why is not None:
                 self._say(f"mpf: target {why}: {self.config.target_lost_action}", M.MAV_SEVERITY_WARNING)
-                if self.config.target_lost_action == "loiter":
+                if not self.target_lost and self.config.target_lost_action == "loiter":
                     self._enqueue(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                   *_mode_params(self.profile, hold=True))
                     self._pump_commands(t)
             else:
                 self._say("mpf: target back: following")
+            self.target_lost = why is not None
         if est is None:
             return None
         return TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
@@ -553,13 +563,15 @@ class NodeCore:
             self._check.popleft()
         if self._check_reported or t - self._engaged_t < 2.0 * c.setpoint_check_s:
             return
+        # judged only over a window in which the command asked for motion throughout (a vehicle
+        # accelerating from a stop is not ignoring anything)
         rows = np.array(self._check)
         cmd_v, cmd_r = rows[:, 1].mean(), np.abs(rows[:, 2]).mean()
         ach_v, ach_r = rows[:, 3].mean(), np.abs(rows[:, 4]).mean()
         what = []
-        if cmd_v > 0.5 and ach_v < 0.3 * cmd_v:
+        if rows[:, 1].min() > 0.5 and ach_v < 0.3 * cmd_v:
             what.append(f"speed {ach_v:.2f}/{cmd_v:.2f} m/s")
-        if cmd_r > 0.1 and ach_r < 0.3 * cmd_r:
+        if np.abs(rows[:, 2]).min() > 0.1 and ach_r < 0.3 * cmd_r:
             what.append(f"turn {ach_r:.2f}/{cmd_r:.2f} rad/s")
         if what:
             self._check_reported = True

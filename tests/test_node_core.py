@@ -7,56 +7,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from mpf_outer.config import ControllerConfig
-from mpf_outer.controller import CmpfController
-from mpf_outer.estimator import EstimatorConfig, TargetEstimator
 from mpf_outer.node import NodeConfig, NodeCore
 from mpf_outer.paths import Circle
-from sitl.params import Params
-from sitl.rover import GUIDED, HOLD, RoverVehicle, StartPose
-from sitl.target import CircleTarget
-from sitl.target_link import TargetBroadcaster
+from sitl.rover import GUIDED, HOLD
 
-ORIGIN = (41.185, -8.705, 0.0)
-
-
-class Wire:
-    """Messages cross as bytes, so source ids and field types are the real ones."""
-
-    def __init__(self, sysid, compid):
-        self.enc = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.dec = M.MAVLink(None)
-
-    def __call__(self, msgs):
-        return [self.dec.decode(bytearray(m.pack(self.enc))) for m in msgs]
-
-
-class Loop:
-    def __init__(self, auto_engage=False):
-        self.vehicle = RoverVehicle(sysid=1, home=ORIGIN, start=StartPose(-30.0, -20.0, 0.5), params=Params())
-        self.target = TargetBroadcaster(sysid=100, origin=ORIGIN, model=CircleTarget(center_ned_m=(0.0, 60.0)))
-        ctrl = CmpfController(ControllerConfig(rho_ms=0.2, observer=True), Circle(radius_m=25.0))
-        cfg = NodeConfig(vehicle_sysid=1, target_sysid=100, origin=ORIGIN, auto_engage=auto_engage)
-        self.node = NodeCore(cfg, ctrl, TargetEstimator(EstimatorConfig(pos_noise_m=0.1,
-                                                                        heading_noise_rad=math.radians(0.1))))
-        self.w_vehicle, self.w_target, self.w_node = Wire(1, 1), Wire(100, 1), Wire(1, 191)
-        self.t = 0.0
-        self.to_vehicle = []   # what the node sent, with times
-
-    def run(self, seconds, dt=0.02):
-        for _ in range(int(round(seconds / dt))):
-            self.t += dt
-            self.vehicle.advance(self.t)
-            self.target.advance(self.t)
-            for m in self.w_vehicle(self.vehicle.pop_outgoing()) + self.w_target(self.target.pop_outgoing()):
-                self.node.handle(m, self.t)
-            self.node.poll(self.t)
-            for m in self.w_node(self.node.pop_outgoing()):
-                self.to_vehicle.append((self.t, m))
-                self.vehicle.handle(m, self.t)
-
-    def setpoints_since(self, t0):
-        return [(t, m) for t, m in self.to_vehicle if t > t0 and m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+from .nodeloop import ORIGIN, Loop
 
 
 def test_waits_for_the_operator_then_follows_the_moving_path():
@@ -88,6 +43,7 @@ def test_waits_for_the_operator_then_follows_the_moving_path():
     st = lp.vehicle.state
     nose = st.pos_ned_m + st.R[:, 0] * 1.0
     assert np.linalg.norm(nose - p_d) < 0.5
+    assert lp.node.stats.ignored_setpoint_reports == 0          # no false alarm from the effect check
 
 
 def test_operator_mode_switch_stops_within_one_period_and_resumes():
