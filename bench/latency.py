@@ -181,6 +181,28 @@ def shell_args(target_port: int) -> argparse.Namespace:
 
 # -- the loop -----------------------------------------------------------------
 
+class Window:
+    """What the loop records while measuring, besides the shells' own ``latency`` list."""
+
+    def __init__(self, shells: list, samples: list):
+        self.samples = samples           # the list the shells append to (wake-up -> send, new-pose steps)
+        samples.clear()
+        self.by_position = [[] for _ in shells]    # the same, per shell in service order
+        self.every = []                  # pose wake-up -> setpoint out, every setpoint, s
+        self._pose_wake: dict = {}       # shell index -> perf_counter of the wake-up with its latest pose
+        self.wakeups = 0
+
+    def service(self, k: int, sh, t: float, t_wake: float) -> None:
+        st = sh.node.stats
+        poses, sent, n_samples = st.poses, st.setpoints_sent, len(self.samples)
+        sh.service(t, t_wake)
+        if st.poses > poses:
+            self._pose_wake[k] = t_wake
+        if st.setpoints_sent > sent and sh.node.state == "engaged" and k in self._pose_wake:
+            self.every.append(time.perf_counter() - self._pose_wake[k])
+        self.by_position[k].extend(self.samples[n_samples:])
+
+
 class Loop:
     """``mpf_outer.run.run``'s loop at speed-up 1, with the wake-up time handed to every shell."""
 
@@ -189,8 +211,7 @@ class Loop:
         self.fds = [fd for sh in shells for fd in sh.fds]
         self.mono0 = time.monotonic()
         self.t = 0.0
-        self.every = None                # a list while measuring: pose wake-up -> setpoint out, every setpoint, s
-        self._pose_wake: dict = {}       # vid -> perf_counter of the wake-up that brought its latest pose
+        self.window: Window | None = None
         self._next_check = 0.0
 
     def run_for(self, wall_s: float, until=None) -> bool:
@@ -208,20 +229,14 @@ class Loop:
             select.select(self.fds, [], [], wait)
             t_wake = time.perf_counter()
             self.t = t = time.monotonic() - self.mono0
-            for sh in self.shells:
-                if self.every is None:
+            win = self.window
+            if win is None:
+                for sh in self.shells:
                     sh.service(t, t_wake)
-                else:
-                    self._service_measured(sh, t, t_wake)
-
-    def _service_measured(self, sh, t: float, t_wake: float) -> None:
-        st = sh.node.stats
-        poses, sent = st.poses, st.setpoints_sent
-        sh.service(t, t_wake)
-        if st.poses > poses:
-            self._pose_wake[sh.vid] = t_wake
-        if st.setpoints_sent > sent and sh.node.state == "engaged" and sh.vid in self._pose_wake:
-            self.every.append(time.perf_counter() - self._pose_wake[sh.vid])
+            else:
+                win.wakeups += 1
+                for k, sh in enumerate(self.shells):
+                    win.service(k, sh, t, t_wake)
 
     def _check_sitl(self, now: float) -> None:
         if now >= self._next_check:
@@ -241,6 +256,16 @@ def all_engaged(shells: list) -> bool:
     return all(sh.node.state == "engaged" for sh in shells)
 
 
+def child_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a running child (Linux /proc; NaN elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
 def percentiles(seconds: list) -> dict:
     """p50 / p99 / max in milliseconds (NaN without samples)."""
     a = np.array(seconds) * 1e3
@@ -250,23 +275,28 @@ def percentiles(seconds: list) -> dict:
 
 
 def measure(loop: Loop, samples: list, seconds: float) -> dict:
-    """Both latencies, the setpoint rate and this process's CPU over ``seconds`` of the loop."""
+    """Both latencies, the setpoint rate and the CPU of both processes over ``seconds`` of the loop."""
     shells = loop.shells
-    samples.clear()
-    loop.every = every = []
+    loop.window = win = Window(shells, samples)
     sent0 = sum(sh.node.stats.setpoints_sent for sh in shells)
     engagements0 = sum(sh.node.stats.engagements for sh in shells)
-    cpu0, wall0 = time.process_time(), time.monotonic()
+    sitl0, cpu0, wall0 = child_cpu_s(loop.sitl.pid), time.process_time(), time.monotonic()
     loop.run_for(seconds)
     cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
-    loop.every = None
+    sitl_cpu = child_cpu_s(loop.sitl.pid) - sitl0
+    loop.window = None
     sent = sum(sh.node.stats.setpoints_sent for sh in shells) - sent0
+    fifth = max(1, len(shells) // 5)
+    first = [x for lst in win.by_position[:fifth] for x in lst]
+    last = [x for lst in win.by_position[-fifth:] for x in lst]
     return {"nodes": len(shells), "wall_s": wall, "setpoints": sent,
-            "setpoint_hz_per_node": sent / wall / len(shells),
+            "setpoint_hz_per_node": sent / wall / len(shells), "wakeups_per_s": win.wakeups / wall,
             "new_pose": {"samples": len(samples), "share": len(samples) / sent if sent else math.nan,
-                         **percentiles(samples)},
-            "every_setpoint": {"samples": len(every), **percentiles(every)},
+                         **percentiles(samples),
+                         "first_fifth_of_shells": percentiles(first), "last_fifth_of_shells": percentiles(last)},
+            "every_setpoint": {"samples": len(win.every), **percentiles(win.every)},
             "cpu_s": cpu, "cpu_us_per_step": cpu / sent * 1e6 if sent else math.nan, "cpu_share": cpu / wall,
+            "sitl_cpu_share": sitl_cpu / wall,
             "disengaged": sum(sh.node.stats.engagements for sh in shells) > engagements0
                           or not all_engaged(shells)}
 
@@ -316,17 +346,22 @@ def run_config(n: int, seconds: float, warmup: float, verbose: bool) -> dict:
 # -- report -------------------------------------------------------------------
 
 def table(results: list) -> str:
-    """One row per node count; latencies in ms."""
-    rows = [f"{'':5s} {'':8s} {'wake-up -> send, new-pose steps':>32s}   {'pose in -> send, every step':>27s}",
-            f"{'nodes':>5s} {'sp/node':>8s} {'share':>6s} {'p50':>7s} {'p99':>7s} {'max':>7s}   "
-            f"{'p50':>7s} {'p99':>7s} {'max':>7s}   {'Hz/node':>7s} {'CPU us/step':>11s} {'CPU %core':>9s}"]
+    """One row per node count (latencies in ms), then the new-pose latency by service order."""
+    rows = [f"{'':5s} {'wake-up -> send, new-pose steps':>31s}   {'pose in -> send, every step':>23s}",
+            f"{'nodes':>5s} {'share':>7s} {'p50':>7s} {'p99':>7s} {'max':>7s}   {'p50':>7s} {'p99':>7s} {'max':>7s}"
+            f"   {'Hz/node':>7s} {'wakes/s':>7s} {'CPU us/step':>11s} {'CPU %core':>9s} {'SITL %core':>10s}"]
     for r in results:
         a, e = r["new_pose"], r["every_setpoint"]
-        rows.append(f"{r['nodes']:5d} {r['setpoints'] / r['nodes']:8.0f} {100 * a['share']:5.0f}% "
-                    f"{a['p50_ms']:7.2f} {a['p99_ms']:7.2f} {a['max_ms']:7.2f}   "
-                    f"{e['p50_ms']:7.2f} {e['p99_ms']:7.2f} {e['max_ms']:7.2f}   "
-                    f"{r['setpoint_hz_per_node']:7.2f} {r['cpu_us_per_step']:11.0f} {100 * r['cpu_share']:8.1f}%"
+        rows.append(f"{r['nodes']:5d} {100 * a['share']:6.0f}% {a['p50_ms']:7.2f} {a['p99_ms']:7.2f} "
+                    f"{a['max_ms']:7.2f}   {e['p50_ms']:7.2f} {e['p99_ms']:7.2f} {e['max_ms']:7.2f}   "
+                    f"{r['setpoint_hz_per_node']:7.2f} {r['wakeups_per_s']:7.0f} {r['cpu_us_per_step']:11.0f} "
+                    f"{100 * r['cpu_share']:8.1f}% {100 * r['sitl_cpu_share']:9.1f}%"
                     + ("  (a node disengaged while measured)" if r["disengaged"] else ""))
+    for r in results:
+        first, last = r["new_pose"]["first_fifth_of_shells"], r["new_pose"]["last_fifth_of_shells"]
+        if r["nodes"] >= 5 and math.isfinite(first["p50_ms"]) and math.isfinite(last["p50_ms"]):
+            rows.append(f"{r['nodes']} nodes, wake-up -> send p50 by service order: first fifth of the nodes "
+                        f"{first['p50_ms']:.2f} ms, last fifth {last['p50_ms']:.2f} ms")
     return "\n".join(rows)
 
 

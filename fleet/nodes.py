@@ -37,8 +37,8 @@ def vehicle_spec(scn: Scenario, vehicle_id: int) -> VehicleSpec:
 def neighbour_ids(scn: Scenario, vehicle_id: int) -> tuple:
     ids = [v.id for v in scn.vehicles]
     k = ids.index(vehicle_id)
-    return tuple(sorted(ids[j] for i, j in scn.communication.edges if i == k)
-                 + sorted(ids[i] for i, j in scn.communication.edges if j == k))
+    return tuple(sorted({ids[j] for i, j in scn.communication.edges if i == k}
+                        | {ids[i] for i, j in scn.communication.edges if j == k}))
 
 
 def geodetic_origin(scn: Scenario) -> tuple:

@@ -135,8 +135,6 @@ def _scenario(args):
     from fleet.scenario import load_scenario, scenario_from_dict   # the fleet file's one schema
 
     if args.fleet:
-        if args.vehicle is None:
-            raise ConfigError("--fleet needs --vehicle ID")
         if args.sysid is not None or args.origin is not None:
             raise ConfigError("--sysid / --origin come from the fleet file with --fleet")
         return load_scenario(args.fleet), None
@@ -200,6 +198,8 @@ class DryRunPrinter:
 
     def __call__(self, t: float, msg) -> None:
         kind = msg.get_type()
+        if kind == "STATUSTEXT":             # the node's log line says it already
+            return
         if kind in ("SET_POSITION_TARGET_LOCAL_NED", "NAMED_VALUE_FLOAT", "DEBUG_VECT") \
                 and t - self._last.get(kind, -math.inf) < 1.0:
             return
