@@ -24,9 +24,16 @@ Measured, over ``--seconds`` after every node is engaged and ``--warmup`` more:
   it, for every setpoint. A setpoint from the node's control timer was
   computed from a pose received in an earlier wake-up, so this includes the
   time the pose waited in the node;
-* setpoints per second per node, and this process's CPU (``process_time``)
-  per setpoint sent (all in: parsing every datagram, control, packing,
-  sending) and as a share of one core.
+* setpoints per second per node, the loop's wake-ups per second, this
+  process's CPU (``process_time``) per setpoint sent (all in: parsing every
+  datagram, control, packing, sending) and as a share of one core, and the
+  SITL process's share of a core (``/proc``, Linux);
+* with 5 nodes or more, the new-pose latency of the first and the last fifth
+  of the nodes in service order (the last wait for the others to be serviced).
+
+The SITL child runs in its own session (a stray signal to our process group
+cannot stop it mid-measurement); it is always terminated on the way out, and
+its ``--duration`` bounds its life should this process be killed outright.
 
 Not included: the time a datagram waits in the kernel before the loop wakes up
 (or while the loop services other nodes before reading it). Included: the time
@@ -59,6 +66,7 @@ import math
 import platform
 import re
 import select
+import signal
 import socket
 import subprocess
 import tempfile
@@ -67,6 +75,7 @@ import time
 import numpy as np
 
 from fleet.scenario import load_scenario
+from mpf_outer.errors import MpfError
 from mpf_outer.run import open_shells
 
 ENGAGE_TIMEOUT_S = 60.0                  # wall seconds for every node to engage
@@ -120,7 +129,8 @@ def start_sitl(toml: str, base_port: int, n: int, duration_s: float, stderr) -> 
     """``mpf-fleet sitl`` as a child process; returns it and the target's UDP port."""
     proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", "sitl", toml, "--port", str(base_port),
                              "--speedup", "1", "--duration", f"{duration_s:.0f}"],
-                            cwd=_ROOT, stdout=subprocess.PIPE, stderr=stderr)
+                            cwd=_ROOT, stdout=subprocess.PIPE, stderr=stderr,
+                            start_new_session=True)   # signals to our process group are ours to handle
     try:
         endpoints = read_endpoints(proc, n + 1, SITL_START_TIMEOUT_S)
     except BaseException:
@@ -301,46 +311,57 @@ def measure(loop: Loop, samples: list, seconds: float) -> dict:
                           or not all_engaged(shells)}
 
 
+@contextlib.contextmanager
+def sitl_process(toml: str, base_port: int, n: int, duration_s: float, stderr):
+    """The SITL child for the block, stopped on the way out whatever happens."""
+    proc, target_port = start_sitl(toml, base_port, n, duration_s, stderr)
+    try:
+        yield proc, target_port
+    finally:
+        stop_process(proc)
+
+
+def engage_and_measure(loop: Loop, samples: list, seconds: float, warmup: float) -> dict:
+    """Wait (bounded) for every node to engage, let the fleet settle for ``warmup``, measure ``seconds``."""
+    t0 = time.monotonic()
+    if not loop.run_for(ENGAGE_TIMEOUT_S, until=lambda: all_engaged(loop.shells)):
+        states = {sh.vid: sh.node.state for sh in loop.shells if sh.node.state != "engaged"}
+        raise RuntimeError(f"not engaged after {ENGAGE_TIMEOUT_S:.0f} s: {states}")
+    engage_s = time.monotonic() - t0
+    loop.run_for(warmup)
+    load = os.getloadavg()[0]
+    return {**measure(loop, samples, seconds), "engage_s": engage_s, "load_avg_1min_before": load}
+
+
 def run_config(n: int, seconds: float, warmup: float, verbose: bool) -> dict:
     """One node count: SITL up, nodes engaged, warm-up, measurement; everything torn down after."""
+    node_out = io.StringIO()            # the nodes' own prints (start-up lines, STATUSTEXT log)
     with tempfile.TemporaryDirectory(prefix="mpf-latency-") as tmp:
         base = free_port_block(n + 1)
         toml = os.path.join(tmp, f"latency-{n}.toml")
         with open(toml, "w") as fh:
             fh.write(fleet_toml(n, base))
         scn = load_scenario(toml)
-        node_out = io.StringIO()        # the nodes' own prints (start-up lines, STATUSTEXT log)
-        with open(os.path.join(tmp, "sitl.err"), "w+") as err:
-            sitl, target_port = start_sitl(toml, base, n, ENGAGE_TIMEOUT_S + warmup + seconds + 60.0, err)
+        duration = ENGAGE_TIMEOUT_S + warmup + seconds + 60.0      # outlives us unless something is wrong
+        with open(os.path.join(tmp, "sitl.err"), "w+") as err, \
+                sitl_process(toml, base, n, duration, err) as (sitl, target_port):
             loop = None
             try:
                 samples: list = []
                 with contextlib.redirect_stdout(node_out):
-                    shells = open_shells(shell_args(target_port), scn, [v.id for v in scn.vehicles],
-                                         latency=samples)
-                    loop = Loop(shells, sitl)
-                    t_start = time.monotonic()
-                    if not loop.run_for(ENGAGE_TIMEOUT_S, until=lambda: all_engaged(shells)):
-                        states = {sh.vid: sh.node.state for sh in shells if sh.node.state != "engaged"}
-                        raise RuntimeError(f"not engaged after {ENGAGE_TIMEOUT_S:.0f} s: {states}")
-                    engage_s = time.monotonic() - t_start
-                    loop.run_for(warmup)
-                    result = measure(loop, samples, seconds)
-            except BaseException:
+                    loop = Loop(open_shells(shell_args(target_port), scn, [v.id for v in scn.vehicles],
+                                            latency=samples), sitl)
+                    return engage_and_measure(loop, samples, seconds, warmup)
+            except Exception:
                 err.seek(0)
-                tail = err.read()[-2000:] + node_out.getvalue()[-2000:]
-                if tail:
-                    print(tail, file=sys.stderr)
+                print(err.read()[-2000:] + node_out.getvalue()[-2000:], file=sys.stderr)
                 raise
             finally:
                 if loop is not None:
                     with contextlib.redirect_stdout(node_out):
                         loop.close()
-                stop_process(sitl)
                 if verbose:
                     print(node_out.getvalue(), end="")
-    result["engage_s"] = engage_s
-    return result
 
 
 # -- report -------------------------------------------------------------------
@@ -348,8 +369,9 @@ def run_config(n: int, seconds: float, warmup: float, verbose: bool) -> dict:
 def table(results: list) -> str:
     """One row per node count (latencies in ms), then the new-pose latency by service order."""
     rows = [f"{'':5s} {'wake-up -> send, new-pose steps':>31s}   {'pose in -> send, every step':>23s}",
-            f"{'nodes':>5s} {'share':>7s} {'p50':>7s} {'p99':>7s} {'max':>7s}   {'p50':>7s} {'p99':>7s} {'max':>7s}"
-            f"   {'Hz/node':>7s} {'wakes/s':>7s} {'CPU us/step':>11s} {'CPU %core':>9s} {'SITL %core':>10s}"]
+            (f"{'nodes':>5s} {'share':>7s} {'p50':>7s} {'p99':>7s} {'max':>7s}   {'p50':>7s} {'p99':>7s} "
+             f"{'max':>7s}   {'Hz/node':>7s} {'wakes/s':>7s} {'CPU us/step':>11s} {'CPU %core':>9s} "
+             f"{'SITL %core':>10s}")]
     for r in results:
         a, e = r["new_pose"], r["every_setpoint"]
         rows.append(f"{r['nodes']:5d} {100 * a['share']:6.0f}% {a['p50_ms']:7.2f} {a['p99_ms']:7.2f} "
@@ -362,6 +384,8 @@ def table(results: list) -> str:
         if r["nodes"] >= 5 and math.isfinite(first["p50_ms"]) and math.isfinite(last["p50_ms"]):
             rows.append(f"{r['nodes']} nodes, wake-up -> send p50 by service order: first fifth of the nodes "
                         f"{first['p50_ms']:.2f} ms, last fifth {last['p50_ms']:.2f} ms")
+    loads = ", ".join(f"{r['load_avg_1min_before']:.2f}" for r in results)
+    rows.append(f"load average (1 min) when each measurement began: {loads} (this benchmark's processes included)")
     return "\n".join(rows)
 
 
@@ -375,24 +399,51 @@ def node_counts(text: str) -> list:
     return counts
 
 
-def positive(text: str) -> float:
+def _number(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def positive(text: str) -> float:
+    v = _number(text)
+    if v <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return v
+
+
+def non_negative(text: str) -> float:
+    v = _number(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def json_safe(x):
+    """NaN as null: the JSON file stays standard JSON."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [json_safe(v) for v in x]
+    return x
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nodes", type=node_counts, default=[1, 10, 50], help="node counts (default 1,10,50)")
     ap.add_argument("--seconds", type=positive, default=20.0, help="wall seconds measured per count")
-    ap.add_argument("--warmup", type=positive, default=8.0, help="wall seconds after engagement, not measured")
+    ap.add_argument("--warmup", type=non_negative, default=8.0, help="wall seconds after engagement, not measured")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON to FILE")
     ap.add_argument("--verbose", action="store_true", help="print the nodes' own output")
     args = ap.parse_args()
+    # SIGTERM unwinds like Ctrl-C: the SITL child is stopped and the temporary files removed
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
 
     cores = os.cpu_count()
     print(f"node latency, pose in -> setpoint out, {args.seconds:.0f} s measured per count after engagement "
@@ -401,7 +452,11 @@ def main() -> int:
     results = []
     for n in args.nodes:
         print(f"  {n} node(s)...", flush=True)
-        results.append(run_config(n, args.seconds, args.warmup, args.verbose))
+        try:
+            results.append(run_config(n, args.seconds, args.warmup, args.verbose))
+        except (RuntimeError, MpfError) as exc:
+            print(f"latency: error with {n} node(s): {exc}", file=sys.stderr)
+            return 1
     total = time.monotonic() - wall0
     print()
     print(table(results))
@@ -410,13 +465,14 @@ def main() -> int:
           f"others come from the control timer). pose in -> send: from the wake-up that brought the pose a\n"
           f"setpoint was computed from to the end of the service() call that sent it, every setpoint. Time a\n"
           f"datagram waits in the kernel before the wake-up is not included in either. CPU: this process, all\n"
-          f"in, per setpoint sent and as a share of one core. {cores} cores, shared with the SITL process.\n"
+          f"in, per setpoint sent and as a share of one core. This machine has {cores} cores, shared by the\n"
+          f"nodes' process and the SITL's.\n"
           f"Total {total:.0f} s wall.")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"results": results, "seconds": args.seconds, "warmup_s": args.warmup, "cores": cores,
-                       "python": platform.python_version(), "machine": platform.machine(),
-                       "total_wall_s": total}, fh, indent=2)
+            json.dump(json_safe({"results": results, "seconds": args.seconds, "warmup_s": args.warmup,
+                                 "cores": cores, "python": platform.python_version(),
+                                 "machine": platform.machine(), "total_wall_s": total}), fh, indent=2)
         print(f"written to {args.json}")
     return 0
 

@@ -132,6 +132,14 @@ class CmpfController:
         self._applied_speed = float(speed_ms)
         self._applied_rates = tuple(float(r) for r in rates_rads)
 
+    def join_formation(self, t: float) -> bool:
+        """Set gamma to the live neighbours' mean (wrapped on closed paths); False when none is heard."""
+        est = self.neighbours.estimates(t)
+        if not est:
+            return False
+        self.gamma = coord.formation_value(self.gamma, est.values(), self._period)
+        return True
+
     def reset(self) -> None:
         """Forget integrator state (after a mode change or a restart); keep gamma and neighbours."""
         self._reset_dynamics()

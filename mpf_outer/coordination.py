@@ -57,6 +57,22 @@ def consensus(gamma: float, neighbour_gammas, k_c: float, period: float | None =
     return -k_c * total
 
 
+def formation_value(gamma: float, neighbour_gammas, period: float | None = None) -> float:
+    """The neighbours' mean path variable, as seen from ``gamma``: ``gamma + mean_j wrap(gamma_hat_j - gamma)``.
+
+    The value (24) drives ``gamma`` to; a vehicle that joins (or rejoins) the
+    formation starts from it instead of pulling the others towards a stale
+    value. With no neighbours it is ``gamma``.
+    """
+    diffs = []
+    for g_j in neighbour_gammas:
+        d = g_j - gamma
+        if period is not None:
+            d = (d + 0.5 * period) % period - 0.5 * period
+        diffs.append(d)
+    return gamma + (sum(diffs) / len(diffs) if diffs else 0.0)
+
+
 @dataclass
 class _Neighbour:
     gamma: float

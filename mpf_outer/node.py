@@ -206,8 +206,9 @@ class NodeCore:
         self.errors = deque(maxlen=2000)    # (t, ||e||) of the last setpoints, by the estimate
         self._target_clock = StampMapper()
         self._fleet_clock = StampMapper()   # own vehicle's SYSTEM_TIME (Unix, fleet time) -> our clock
-        self._nb_clocks: dict = {}          # fallback per neighbour while the fleet time is unknown
         self._follow_target_t = -math.inf
+        self._waiting_since = None
+        self._missing_said = None
         self.target_lost = False
         self._target_why = None
         self.others: dict = {}              # sysid -> (t_rx, pos_ned) of other fleet vehicles
@@ -378,10 +379,10 @@ class NodeCore:
             return
         gamma, rate, t_fleet = val
         offset = self.fleet_offset_s
-        if offset is not None:
-            t_stamp = t_fleet + offset
-        else:                                   # no fleet time yet: learn this sender's offset
-            t_stamp = self._nb_clocks.setdefault(src, StampMapper())(t_fleet, t)
+        if offset is None:                      # no fleet time yet: the stamp cannot be placed
+            self.stats.ignored += 1
+            return
+        t_stamp = t_fleet + offset
         if t_stamp > t + 1.0 or not self.controller.receive_neighbour(src, gamma, rate, t_stamp):
             self.stats.neighbour_rejected += 1
         else:
@@ -402,9 +403,17 @@ class NodeCore:
         self._pump_commands(t)
         fresh = self.pose is not None and t - self.pose[0] <= c.telemetry_timeout_s
         if self.state == "wait_position":
-            need_time = bool(c.neighbours) and self.fleet_offset_s is None
-            if fresh and self.has_origin and not need_time and self._target_valid(t)[0] is not None:
+            missing = [what for what, ok in (
+                ("position", fresh), ("EKF origin", self.has_origin),
+                ("SYSTEM_TIME", not c.neighbours or self.fleet_offset_s is not None),
+                ("target", self._target_valid(t)[0] is not None)) if not ok]
+            if not missing:
                 self._set_state("wait_guided", "position, EKF origin, time and target valid")
+            elif self._waiting_since is None:
+                self._waiting_since = t
+            elif t - self._waiting_since > 10.0 and missing != self._missing_said:
+                self._missing_said = missing
+                self._say("mpf: waiting for " + ", ".join(missing), M.MAV_SEVERITY_NOTICE)
             return
         prof = self.profile
         guided = prof.is_guided(self.vehicle_mode) and self.vehicle_armed
@@ -422,6 +431,8 @@ class NodeCore:
             return
         if self.state != "engaged":
             self._set_state("engaged", f"{prof.guided_name} and armed: streaming setpoints")
+            if self.controller.join_formation(t):
+                self._say(f"mpf: joined the formation at gamma {self.controller.gamma:.1f} m")
             self.stats.engagements += 1
             self._engaged_t = t
             self._heading_cmd = self.pose[2]
@@ -431,9 +442,13 @@ class NodeCore:
             self._next_ctrl = t
         period = 1.0 / c.control_rate_hz
         if t + 1e-9 >= self._next_ctrl or (self._pose_new and t - self._last_ctrl >= 0.9 * period):
+            # the timer runs on a fixed grid, so a late wake-up (a busy machine) does not lower the
+            # rate; a fresh pose may take the step a little early; a long stall restarts the grid
             self._pose_new = False
             self._last_ctrl = t
-            self._next_ctrl = t + period
+            self._next_ctrl += period
+            if self._next_ctrl <= t:
+                self._next_ctrl = t + period
             self._control(t)
         self._operator_values(t)
         self._neighbour_value(t)

@@ -87,7 +87,8 @@ class FleetLoop:
     vehicle's position reach every node; ``mute(sysid, t0, t1)`` silences one node's neighbour
     messages in [t0, t1)."""
 
-    def __init__(self, phases_deg=(0.0, 120.0, -120.0), clock_offsets=(0.0, 0.0, 0.0), node_kwargs=None):
+    def __init__(self, phases_deg=(0.0, 120.0, -120.0), clock_offsets=(0.0, 0.0, 0.0), node_kwargs=None,
+                 start_times=(0.0, 0.0, 0.0)):
         n = len(phases_deg)
         ids = tuple(range(1, n + 1))
         self.target = TargetBroadcaster(sysid=100, origin=ORIGIN, model=CircleTarget(center_ned_m=(0.0, 60.0)))
@@ -103,6 +104,7 @@ class FleetLoop:
             self.nodes.append(NodeCore(cfg, ctrl, quiet_estimator()))
             self.wires.append((Wire(vid, 1), Wire(vid, 191)))
         self.offsets = clock_offsets
+        self.start_times = start_times          # a node hears and says nothing before its start
         self.w_target = Wire(100, 1)
         self.t = 0.0
         self._mute = []
@@ -124,12 +126,15 @@ class FleetLoop:
                 own.append(wv(v.pop_outgoing()))
             shared = [m for msgs in own for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"]
             for k, node in enumerate(self.nodes):
+                if self.t < self.start_times[k]:
+                    continue
                 tk = self.t + self.offsets[k]
                 for m in own[k] + heard + [m for m in shared if m.get_srcSystem() != node.config.vehicle_sysid]:
                     node.handle(m, tk)
             outs = []
             for k, node in enumerate(self.nodes):
-                node.poll(self.t + self.offsets[k])
+                if self.t >= self.start_times[k]:
+                    node.poll(self.t + self.offsets[k])
                 outs.append(self.wires[k][1](node.pop_outgoing()))
             for k, msgs in enumerate(outs):
                 for m in msgs:
@@ -137,7 +142,7 @@ class FleetLoop:
                         if self._muted(self.nodes[k].config.vehicle_sysid):
                             continue
                         for j, other in enumerate(self.nodes):
-                            if j != k:
+                            if j != k and self.t >= self.start_times[j]:
                                 other.handle(m, self.t + self.offsets[j])
                     else:
                         self.vehicles[k].handle(m, self.t)

@@ -317,3 +317,16 @@ def test_a_vehicle_that_ignores_its_setpoints_is_reported():
     assert lp.node.stats.ignored_setpoint_reports == 1
     texts = [m.text for _, m in lp.sent("STATUSTEXT")]
     assert any(t.startswith("mpf: vehicle ignores setpoints: speed") for t in texts)
+
+
+def test_a_late_node_joins_the_formation_where_it_is():
+    # node 3 starts 120 s after the others (a late start, or a restart): it takes the formation's
+    # path variable instead of pulling the others back to its own gamma0 = 0
+    fl = FleetLoop(start_times=(0.0, 0.0, 120.0))
+    fl.run(125.0)
+    late = fl.nodes[2]
+    assert any(s.startswith("mpf: joined the formation at gamma") for s in late.log)
+    early_gammas = [n.controller.gamma for n in fl.nodes[:2]]
+    assert abs(late.controller.gamma - sum(early_gammas) / 2) < 5.0 and min(early_gammas) > 50.0
+    fl.run(120.0)                            # (the others' own transient ends at about 210 s)
+    assert fl.gamma_spread() < 0.3
