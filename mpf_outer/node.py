@@ -226,7 +226,9 @@ class NodeCore:
     def next_due(self) -> float:
         """The next instant :meth:`poll` has something to do (the shell may sleep until then)."""
         streaming = self.state == "engaged" or (self.state == "wait_guided" and self.profile.stream_before_mode)
-        due = min(self._next_hb, self._next_ctrl) if streaming else self._next_hb
+        half = 0.5 / self.config.control_rate_hz
+        ctrl = self._next_ctrl + (-half if self._pose_new else half) if self.state == "engaged" else self._next_ctrl
+        due = min(self._next_hb, ctrl) if streaming else self._next_hb
         if self._pending is not None:
             due = min(due, self._pending.t_sent + self.config.command_retry_s)
         return due
@@ -440,15 +442,16 @@ class NodeCore:
             self._check_reported = False
             self._last_ctrl = -math.inf
             self._next_ctrl = t
+        # One step per control period, on the grid _next_ctrl: a new pose arriving within half a
+        # period of the grid instant takes it at once (the latency is then one computation), and
+        # without one the step is taken half a period late with the latest pose. The grid keeps the
+        # rate when the loop wakes late; a stall of more than half a period restarts it.
         period = 1.0 / c.control_rate_hz
-        if t + 1e-9 >= self._next_ctrl or (self._pose_new and t - self._last_ctrl >= 0.9 * period):
-            # the timer runs on a fixed grid, so a late wake-up (a busy machine) does not lower the
-            # rate; a fresh pose may take the step a little early; a long stall restarts the grid
+        g = self._next_ctrl
+        if (self._pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period:
             self._pose_new = False
             self._last_ctrl = t
-            self._next_ctrl += period
-            if self._next_ctrl <= t:
-                self._next_ctrl = t + period
+            self._next_ctrl = g + period if t < g + 0.5 * period + 1e-9 else t + period
             self._control(t)
         self._operator_values(t)
         self._neighbour_value(t)

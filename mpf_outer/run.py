@@ -166,14 +166,21 @@ class Link:
             import hashlib
             self.conn.setup_signing(hashlib.sha256(args.key.encode()).digest(), sign_outgoing=True)
         self.bad = 0                         # BAD_DATA: corrupt, foreign, unsigned or wrongly signed
+        self.errors = 0                      # reads that raised (the link itself failing)
+        self.last_error = None
+        self.errors_reported, self.t_reported = 0, -math.inf
+
+    MAX_PER_READ = 500                       # then the loop gets a turn (a flood cannot starve it)
 
     def read(self):
-        while True:
+        for _ in range(self.MAX_PER_READ):
             try:
                 msg = self.conn.recv_match(blocking=False)
-            except Exception:                # a hostile datagram must not stop the loop
+            except Exception as exc:         # a hostile datagram, or a link gone (an unplugged radio)
                 self.bad += 1
-                continue
+                self.errors += 1
+                self.last_error = exc
+                return                       # this link's turn ends; the loop goes on
             if msg is None:
                 return
             if msg.get_type() == "BAD_DATA":
@@ -229,6 +236,7 @@ class NodeShell:
             self._csv.writerow(CSV_FIELDS)
         self._last_logged = None
         self._n_log = 0
+        self.last_service = -math.inf
         self.prefix = ""                     # "[2] " when one process runs several nodes
 
     @property
@@ -237,6 +245,7 @@ class NodeShell:
 
     def service(self, t: float, t_wake: float | None = None) -> None:
         node, vid = self.node, self.vid
+        self.last_service = time.monotonic()
         poses = node.stats.poses
         for link in self.links.values():
             for msg in link.read():
@@ -245,6 +254,11 @@ class NodeShell:
                 if link.role != "vehicle" and msg.get_srcSystem() == vid and msg.get_srcComponent() == 1:
                     continue                 # our own autopilot, heard again through the mesh
                 node.handle(msg, t)
+        for link in self.links.values():
+            if link.errors and link.errors != link.errors_reported and time.monotonic() - link.t_reported > 10.0:
+                link.errors_reported, link.t_reported = link.errors, time.monotonic()
+                print(f"{self.prefix}t={t:8.1f} s  {link.role} link {link.url}: reads failing "
+                      f"({link.errors} so far): {link.last_error}", file=sys.stderr, flush=True)
         new_pose = node.stats.poses > poses
         node.poll(t)
         for m in node.pop_outgoing():
@@ -291,7 +305,8 @@ class NodeShell:
         return (f"{self.prefix}setpoints sent {st.setpoints_sent}, refused {st.setpoints_refused}, "
                 f"target fixes {st.target_fixes}, max MPF error (estimated) over the last 100 s {err}\n"
                 f"{self.prefix}neighbour values {st.neighbour_messages} (rejected {st.neighbour_rejected}), "
-                f"ignored {st.ignored}, bad data {sum(link.bad for link in self.links.values())}, "
+                f"ignored {st.ignored}, bad data {sum(link.bad for link in self.links.values())} "
+                f"(link errors {sum(link.errors for link in self.links.values())}), "
                 f"separation steps {st.separation_steps}")
 
 
@@ -352,8 +367,10 @@ def run(args) -> int:
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    fds = [fd for sh in shells for fd in sh.fds]
+    owner = {fd: sh for sh in shells for fd in sh.fds}
+    fds = list(owner)
     polled = len(fds) < sum(len(sh.links) for sh in shells)
+    ready = []
     mono0 = time.monotonic()
     t = 0.0
     try:
@@ -361,21 +378,29 @@ def run(args) -> int:
             t = (time.monotonic() - mono0) * args.speedup
             if args.duration is not None and t >= args.duration:
                 break
-            for sh in shells:
+            # the nodes with a datagram waiting first, then those with something due; every node
+            # at least every 50 ms of wall time
+            ready_shells = [owner[fd] for fd in ready]
+            for sh in dict.fromkeys(ready_shells + [sh for sh in shells if sh.node.next_due <= t or polled
+                                                    or time.monotonic() - sh.last_service > 0.05]):
                 sh.service(t)
             # sleep until a datagram arrives or a node has something due (node time runs `speedup`
             # times faster than the wall); links without a file descriptor are polled every 5 ms
+            t = (time.monotonic() - mono0) * args.speedup
             due = min(sh.node.next_due for sh in shells)
             wait = min(0.05, max(0.0, (due - t) / args.speedup))
             if polled:
                 wait = min(wait, 0.005)
             if fds:
-                select.select(fds, [], [], wait)
+                ready, _, _ = select.select(fds, [], [], wait)
             else:
                 time.sleep(wait)
     finally:
         for sh in shells:
-            sh.close(t)
+            try:
+                sh.close(t)
+            except Exception as exc:         # one failing link must not keep the others from stopping
+                print(f"{sh.prefix}error while stopping: {exc}", file=sys.stderr, flush=True)
     for sh in shells:
         print(sh.summary(t), flush=True)
     return 0

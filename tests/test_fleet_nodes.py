@@ -153,3 +153,32 @@ def test_dry_run_prints_and_sends_only_its_heartbeat(tmp_path):
             sitl.kill()
             sitl.wait()
         sitl.stdout.close()
+
+
+def test_a_failing_link_is_reported_and_never_spins():
+    import time
+
+    from mpf_outer.run import Link
+
+    class Broken:
+        def recv_match(self, blocking=False):
+            raise OSError(9, "Bad file descriptor")
+
+    link = Link.__new__(Link)
+    link.role, link.url, link.conn = "vehicle", "/dev/ttyUSB0", Broken()
+    link.bad = link.errors = link.errors_reported = 0
+    link.last_error, link.t_reported = None, -1.0
+    t0 = time.monotonic()
+    assert list(link.read()) == [] and time.monotonic() - t0 < 0.1
+    assert link.errors == 1 and isinstance(link.last_error, OSError)
+
+
+def test_example_fleet_files_are_valid():
+    from pathlib import Path
+    files = sorted(Path(__file__).parent.parent.joinpath("fleet", "examples").glob("*.toml"))
+    assert files
+    for f in files:
+        scn = load_scenario(str(f))
+        for v in scn.vehicles:
+            node = node_for(scn, v.id)
+            assert node.config.neighbours and node_links(scn, v.id).vehicle != "sitl"
