@@ -60,6 +60,7 @@ STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1, M.MAV_DATA_STREAM_POSITIO
            (M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0, M.MAV_DATA_STREAM_EXTRA3))
 FOLLOW_TARGET_HOLD_S = 5.0      # FOLLOW_TARGET heard within this: the target's GLOBAL_POSITION_INT is ignored
 OTHERS_FRESH_S = 2.0            # another vehicle's position older than this does not count for separation
+DEADLOCK_S = 10.0               # stopped for separation this long: the higher system id turns away
 
 
 class StampMapper:
@@ -213,6 +214,8 @@ class NodeCore:
         self._target_why = None
         self.others: dict = {}              # sysid -> (t_rx, pos_ned) of other fleet vehicles
         self._separation = False
+        self._stopped_since = None
+        self._deadlock_said = False
         self._live_neighbours: set = set()
         self._engaged_t = None
         self._pre_stream_t = None
@@ -445,13 +448,13 @@ class NodeCore:
         # One step per control period, on the grid _next_ctrl: a new pose arriving within half a
         # period of the grid instant takes it at once (the latency is then one computation), and
         # without one the step is taken half a period late with the latest pose. The grid keeps the
-        # rate when the loop wakes late; a stall of more than half a period restarts it.
+        # rate when the loop wakes late; a stall of more than a period restarts it.
         period = 1.0 / c.control_rate_hz
         g = self._next_ctrl
         if (self._pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period:
             self._pose_new = False
             self._last_ctrl = t
-            self._next_ctrl = g + period if t < g + 0.5 * period + 1e-9 else t + period
+            self._next_ctrl = g + period if t < g + 1.5 * period else t + period
             self._control(t)
         self._operator_values(t)
         self._neighbour_value(t)
@@ -526,11 +529,10 @@ class NodeCore:
         if sp.e_body_m:
             self.errors.append((t, math.hypot(*sp.e_body_m)))
         speed, rate = sp.speed_ms, sp.yaw_rate_rads
-        factor = self._separation_factor(t, pos, yaw)
+        factor, rate = self._separation_step(t, pos, yaw, rate)
         if factor < 1.0:
             self.stats.separation_steps += 1
             speed = speed * factor
-            rate = rate if factor > 0.0 else 0.0
             self.controller.applied(speed, (rate,))      # the observer must see what was really sent
         self._heading_cmd = clamp_heading(self._heading_cmd + rate / self.config.control_rate_hz, yaw)
         if self._send(t, speed, rate, heading=self._heading_cmd):
@@ -550,19 +552,28 @@ class NodeCore:
         return True
 
     # -- failsafes and reports ---------------------------------------------------
-    def _separation_factor(self, t: float, pos, yaw: float) -> float:
-        """1 = free; (0, 1) = slowed; 0 = stopped: the nearest fleet vehicle ahead, by distance."""
+    def _separation_step(self, t: float, pos, yaw: float, rate: float) -> tuple[float, float]:
+        """The speed factor (1 free, 0 stopped) and the yaw rate, for the nearest fleet vehicle ahead.
+
+        Only a vehicle ahead (within 90 degrees of our heading) makes us yield, by distance:
+        slower below ``slow_distance_m``, stopped below ``min_separation_m``. A stopped vehicle
+        may still turn in place as the law asks. Two vehicles stopped nose to nose for
+        ``DEADLOCK_S`` would wait for ever: the one with the higher system id then turns away
+        from the other until it is no longer ahead, and drives off.
+        """
         c = self.config
         if c.min_separation_m <= 0.0:
-            return 1.0
+            return 1.0, rate
         fwd = (math.cos(yaw), math.sin(yaw))
-        nearest = math.inf
-        for t_rx, p in self.others.values():
+        nearest, nearest_id, bearing = math.inf, None, 0.0
+        for sysid, (t_rx, p) in self.others.items():
             if t - t_rx > OTHERS_FRESH_S:
                 continue
             dn, de = float(p[0] - pos[0]), float(p[1] - pos[1])
-            if dn * fwd[0] + de * fwd[1] > 0.0:             # only a vehicle ahead makes us yield
-                nearest = min(nearest, math.hypot(dn, de))
+            d = math.hypot(dn, de)
+            if dn * fwd[0] + de * fwd[1] > 0.0 and d < nearest:
+                nearest, nearest_id = d, sysid
+                bearing = math.remainder(math.atan2(de, dn) - yaw, 2.0 * math.pi)
         lo, hi = c.min_separation_m, c.slow_distance_m
         factor = 1.0 if nearest >= hi else 0.0 if nearest <= lo else (nearest - lo) / (hi - lo)
         if (factor < 1.0) != self._separation:
@@ -571,7 +582,19 @@ class NodeCore:
                 self._say(f"mpf: separation {nearest:.1f} m: slowing", M.MAV_SEVERITY_WARNING)
             else:
                 self._say("mpf: separation restored")
-        return factor
+        if factor > 0.0:
+            self._stopped_since = None
+            return factor, rate
+        if self._stopped_since is None:
+            self._stopped_since = t
+        if t - self._stopped_since > DEADLOCK_S and self.config.vehicle_sysid > nearest_id:
+            if not self._deadlock_said:
+                self._deadlock_said = True
+                self._say(f"mpf: stopped {DEADLOCK_S:.0f} s nose to nose with {nearest_id}: turning away",
+                          M.MAV_SEVERITY_WARNING)
+            turn = self.controller.config.limits.turn_rate_rads
+            return 0.0, -turn if bearing > 0.0 else turn
+        return 0.0, rate
 
     def _check_effect(self, t: float, speed: float, rate: float) -> None:
         """Guided setpoints are never acknowledged: compare what the vehicle does with what it is told."""

@@ -88,14 +88,14 @@ class FleetLoop:
     messages in [t0, t1)."""
 
     def __init__(self, phases_deg=(0.0, 120.0, -120.0), clock_offsets=(0.0, 0.0, 0.0), node_kwargs=None,
-                 start_times=(0.0, 0.0, 0.0)):
+                 start_times=(0.0, 0.0, 0.0), starts=None):
         n = len(phases_deg)
         ids = tuple(range(1, n + 1))
         self.target = TargetBroadcaster(sysid=100, origin=ORIGIN, model=CircleTarget(center_ned_m=(0.0, 60.0)))
         self.vehicles, self.nodes, self.wires = [], [], []
         for k, vid in enumerate(ids):
-            self.vehicles.append(RoverVehicle(sysid=vid, home=ORIGIN, start=StartPose(-30.0 - 5 * k, -20.0, 0.5),
-                                              params=Params()))
+            start = starts[k] if starts else StartPose(-30.0 - 5 * k, -20.0, 0.5)
+            self.vehicles.append(RoverVehicle(sysid=vid, home=ORIGIN, start=start, params=Params()))
             ctrl = CmpfController(ControllerConfig(rho_ms=0.2, observer=True),
                                   Circle(radius_m=25.0, phase_rad=math.radians(phases_deg[k])))
             cfg = NodeConfig(vehicle_sysid=vid, target_sysid=100, origin=ORIGIN,

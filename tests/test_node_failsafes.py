@@ -82,15 +82,17 @@ def test_minimum_separation(distance, bearing, expect):
     lp.engage_by_operator()
     lp.run(60.0)
     lp.inject = _other_vehicle(lp, distance, bearing, t_on=60.0, t_off=70.0)
-    law, sent = [], []
+    law, law_rates, sent = [], [], []
     for _ in range(100):
         lp.run(0.1)
         if lp.node.last_setpoint is not None and lp.t > 61.0:
             law.append(lp.node.last_setpoint.speed_ms)
+            law_rates.append(lp.node.last_setpoint.yaw_rate_rads)
             sent.append(lp.node.applied)
     speeds = np.array([s for s, _ in sent])
     if expect == "stop":
-        assert np.all(speeds == 0.0) and all(r == 0.0 for _, r in sent)
+        assert np.all(speeds == 0.0)                               # (turning in place is allowed)
+        assert [r for _, r in sent] == pytest.approx([sp for sp in law_rates])
         assert any(s.startswith("mpf: separation 3.0 m") for s in lp.node.log)
         assert lp.node.controller._applied_speed == 0.0          # the observer sees the stop
     elif expect == "half":
@@ -330,3 +332,44 @@ def test_a_late_node_joins_the_formation_where_it_is():
     assert abs(late.controller.gamma - sum(early_gammas) / 2) < 5.0 and min(early_gammas) > 50.0
     fl.run(120.0)                            # (the others' own transient ends at about 210 s)
     assert fl.gamma_spread() < 0.3
+
+
+def test_two_vehicles_nose_to_nose_stop_turn_in_place_and_part():
+    from sitl.rover import StartPose
+    fl = FleetLoop(phases_deg=(0.0, 180.0), clock_offsets=(0.0, 0.0), start_times=(0.0, 0.0),
+                   starts=[StartPose(0.0, 0.0, 0.0), StartPose(2.5, 0.0, math.pi)],
+                   node_kwargs={"min_separation_m": 3.0})
+    closest = math.inf
+    for _ in range(60):
+        fl.run(0.5)
+        a, b = (v.state.pos_ned_m for v in fl.vehicles)
+        closest = min(closest, float(np.linalg.norm(a - b)))
+    assert all("mpf: separation 2.5 m: slowing" in n.log and "mpf: separation restored" in n.log for n in fl.nodes)
+    assert closest > 1.5                                                        # they never touched
+    a, b = (v.state.pos_ned_m for v in fl.vehicles)
+    assert np.linalg.norm(a - b) > 10.0
+
+
+@pytest.mark.parametrize("sysid, other, gives_way", [(2, 1, True), (1, 2, False)])
+def test_a_nose_to_nose_deadlock_is_broken_by_the_higher_id(sysid, other, gives_way):
+    # both laws point at each other (rate 0): only the tie-break can part them
+    from mpf_outer.node import DEADLOCK_S, NodeCore
+    lp = Loop()
+    node = NodeCore(NodeConfig(vehicle_sysid=sysid, target_sysid=100, origin=ORIGIN, fleet_sysids=(1, 2),
+                               min_separation_m=3.0), lp.node.controller, lp.node.estimator)
+    pos, yaw = np.array([0.0, 0.0]), 0.0
+    rates = []
+    for k in range(200):
+        t = 0.1 * k
+        node.others[other] = (t, np.array([2.0, 0.3]))      # 2 m ahead, a little to the right
+        factor, rate = node._separation_step(t, pos, yaw, 0.0)
+        assert factor == 0.0
+        rates.append((t, rate))
+    before = [r for t, r in rates if t <= DEADLOCK_S]
+    after = [r for t, r in rates if t > DEADLOCK_S + 0.1]
+    assert all(r == 0.0 for r in before)
+    if gives_way:
+        assert all(r == -1.0 for r in after)                 # away from the other (it is to the right)
+        assert any("nose to nose with 1: turning away" in s for s in node.log)
+    else:
+        assert all(r == 0.0 for r in after)                  # the lower id waits for the other to leave
