@@ -446,15 +446,19 @@ class NodeCore:
             self._last_ctrl = -math.inf
             self._next_ctrl = t
         # One step per control period, on the grid _next_ctrl: a new pose arriving within half a
-        # period of the grid instant takes it at once (the latency is then one computation), and
-        # without one the step is taken half a period late with the latest pose. The grid keeps the
-        # rate when the loop wakes late; a stall of more than a period restarts it.
+        # period of the grid instant takes it at once, and without one the step is taken half a
+        # period late with the latest pose. The grid is phase-locked to the poses (each pose-driven
+        # step moves it by half the pose's offset, at most a tenth of a period), so poses come to
+        # arrive on it and the pose-to-setpoint latency is one computation; a pose stream faster
+        # than the control rate is decimated. The grid keeps the rate when the loop wakes late; a
+        # stall of more than a period restarts it.
         period = 1.0 / c.control_rate_hz
         g = self._next_ctrl
         if (self._pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period:
+            lock = max(-0.1 * period, min(0.1 * period, 0.5 * (t - g))) if self._pose_new else 0.0
             self._pose_new = False
             self._last_ctrl = t
-            self._next_ctrl = g + period if t < g + 1.5 * period else t + period
+            self._next_ctrl = g + period + lock if t < g + 1.5 * period else t + period
             self._control(t)
         self._operator_values(t)
         self._neighbour_value(t)
