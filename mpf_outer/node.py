@@ -377,6 +377,29 @@ class NodeCore:
         else:
             self.stats.target_rejected += 1
 
+    def handle_n2k_fix(self, fix, t: float) -> None:
+        """A target fix decoded from NMEA 2000 (:class:`mpf_outer.nmea2000.TargetFix`), stamped on arrival.
+
+        The heading (127250) is used when it came with the position, else the course over ground
+        (129026) above ``cog_min_speed_ms``, else none (the estimator then works from positions).
+        """
+        from .nmea2000 import ned_from_geodetic
+        c = self.config
+        try:
+            n, e = ned_from_geodetic(*c.origin, fix.lat_deg, fix.lon_deg)
+        except ValueError:
+            self.stats.target_rejected += 1
+            return
+        heading = fix.heading_rad
+        if heading is None and fix.cog_rad is not None and (fix.sog_ms or 0.0) >= c.cog_min_speed_ms:
+            heading = fix.cog_rad
+        if heading is not None:
+            heading = math.remainder(heading, 2.0 * math.pi)
+        if self.estimator.update(t, (n, e), heading):
+            self.stats.target_fixes += 1
+        else:
+            self.stats.target_rejected += 1
+
     def _from_neighbour(self, src, msg, t) -> None:
         val = ma.neighbour_from_message(msg)
         if val is None:

@@ -189,6 +189,53 @@ class Link:
             yield msg
 
 
+class N2kLink:
+    """The target's NMEA 2000 bus (python-can: ``virtual``, ``socketcan``, ``udp_multicast``), read-only."""
+
+    role, url = "n2k", None
+    MAX_PER_READ = 200
+
+    def __init__(self, interface: str, channel: str):
+        import can
+
+        from .nmea2000 import TargetFixDecoder
+
+        self.url = f"{interface}:{channel}"
+        try:
+            self.bus = can.Bus(interface=interface, channel=channel)
+        except Exception as exc:             # python-can raises per-interface error types
+            raise MpfError(f"NMEA 2000 bus {self.url}: {exc}") from None
+        self.decoder = TargetFixDecoder()
+        self.conn = self                     # the shell closes links through .conn
+        self.bad = self.errors = self.errors_reported = 0
+        self.last_error, self.t_reported = None, -math.inf
+
+    @property
+    def fd(self):
+        try:
+            return self.bus.fileno()
+        except Exception:                    # interfaces without a descriptor are polled
+            return None
+
+    def fixes(self, t: float):
+        for _ in range(self.MAX_PER_READ):
+            try:
+                frame = self.bus.recv(timeout=0.0)
+            except Exception as exc:
+                self.errors += 1
+                self.last_error = exc
+                return
+            if frame is None:
+                return
+            fix = self.decoder.feed(frame, t)
+            if fix is not None:
+                yield fix
+        self.bad = self.decoder.stats.dropped
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
 def _route(kind: str, links: dict) -> list:
     if kind == "HEARTBEAT":                  # on every link: a udpin peer learns us from it
         return list(links.values())
@@ -222,8 +269,8 @@ class NodeShell:
     from it leaving (``bench/latency.py``).
     """
 
-    def __init__(self, node, links: dict, *, log_dir=None, dry_run=False, latency=None):
-        self.node, self.links = node, links
+    def __init__(self, node, links: dict, *, log_dir=None, dry_run=False, latency=None, n2k=None):
+        self.node, self.links, self.n2k = node, links, n2k
         self.vid = node.config.vehicle_sysid
         self.dry = DryRunPrinter() if dry_run else None
         self.latency = latency
@@ -241,12 +288,20 @@ class NodeShell:
 
     @property
     def fds(self) -> list:
-        return [link.conn.fd for link in self.links.values() if getattr(link.conn, "fd", None) is not None]
+        fds = [link.conn.fd for link in self.links.values() if getattr(link.conn, "fd", None) is not None]
+        return fds + ([self.n2k.fd] if self.n2k is not None and self.n2k.fd is not None else [])
+
+    @property
+    def n_links(self) -> int:
+        return len(self.links) + (self.n2k is not None)
 
     def service(self, t: float, t_wake: float | None = None) -> None:
         node, vid = self.node, self.vid
         self.last_service = time.monotonic()
         poses = node.stats.poses
+        if self.n2k is not None:
+            for fix in self.n2k.fixes(t):
+                node.handle_n2k_fix(fix, t)
         for link in self.links.values():
             for msg in link.read():
                 if self.tlog is not None:
@@ -293,6 +348,8 @@ class NodeShell:
         finally:
             for link in self.links.values():
                 link.conn.close()
+            if self.n2k is not None:
+                self.n2k.close()
             if self.tlog is not None:
                 self.tlog.close()
             if self._csv_fh is not None:
@@ -337,7 +394,9 @@ def open_shells(args, scn, ids, latency=None) -> list:
                 raise ConfigError(f"vehicle {vid}: connection is 'sitl' in the fleet file; give --connect "
                                   f"(mpf-fleet run assigns it)")
             links = {"vehicle": Link("vehicle", vehicle_url, args, vid, NODE_COMPID)}
-            shell = NodeShell(node, links, log_dir=args.log_dir, dry_run=args.dry_run, latency=latency)
+            tl = scn.target_link
+            n2k = N2kLink(tl.n2k_interface, tl.n2k_channel) if tl.source == "nmea2000" else None
+            shell = NodeShell(node, links, log_dir=args.log_dir, dry_run=args.dry_run, latency=latency, n2k=n2k)
             shells.append(shell)
             for role, url in (("target", args.target_connect or urls.target), ("mesh", args.mesh or urls.mesh)):
                 if url:
@@ -369,7 +428,7 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     owner = {fd: sh for sh in shells for fd in sh.fds}
     fds = list(owner)
-    polled = len(fds) < sum(len(sh.links) for sh in shells)
+    polled = len(fds) < sum(sh.n_links for sh in shells)
     ready = []
     mono0 = time.monotonic()
     t = 0.0

@@ -182,3 +182,39 @@ def test_example_fleet_files_are_valid():
         for v in scn.vehicles:
             node = node_for(scn, v.id)
             assert node.config.neighbours and node_links(scn, v.id).vehicle != "sitl"
+
+
+def test_with_a_key_unsigned_and_wrongly_signed_messages_are_dropped_and_counted():
+    import argparse
+    import hashlib
+    import time
+
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from mpf_outer import mavlink_adapter as ma
+    from mpf_outer.run import Link
+
+    port = _free_pair()
+    args = argparse.Namespace(baud=57600, key="fleet-secret")
+    link = Link("mesh", f"udpin:127.0.0.1:{port}", args, 1, 191)
+    try:
+        def sender(key):
+            mav = M.MAVLink(None, srcSystem=2, srcComponent=191)
+            if key is not None:
+                mav.signing.secret_key = hashlib.sha256(key.encode()).digest()
+                mav.signing.sign_outgoing = True
+                mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+            return mav
+        msg = ma.neighbour_message(123.0, 1.0, 1.7e9)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for key in (None, "wrong-secret", "fleet-secret", None):
+                s.sendto(msg.pack(sender(key)), ("127.0.0.1", port))
+            deadline, got = time.monotonic() + 2.0, []
+            while time.monotonic() < deadline and link.bad + len(got) < 4:
+                got += list(link.read())
+                time.sleep(0.01)
+        assert [m.get_type() for m in got] == ["DEBUG_VECT"] and got[0].get_srcSystem() == 2
+        assert link.bad == 3
+    finally:
+        link.conn.close()

@@ -8,7 +8,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 
 
 def _free_pair():

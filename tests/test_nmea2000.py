@@ -539,9 +539,8 @@ def _netns_unavailable():
     for tool in ("unshare", "ip", "bash"):
         if shutil.which(tool) is None:
             return f"{tool!r} not found"
-    try:
-        import msgpack  # python-can's udp_multicast needs it: skip without
-    except ImportError:
+    import importlib.util
+    if importlib.util.find_spec("msgpack") is None:      # python-can's udp_multicast needs it
         return "msgpack is not installed (python-can's udp_multicast needs it)"
     probe = subprocess.run(["unshare", "-n", "bash", "-c", NETNS_SETUP + "true"],
                            capture_output=True, text=True, timeout=10)

@@ -373,3 +373,54 @@ def test_a_nose_to_nose_deadlock_is_broken_by_the_higher_id(sysid, other, gives_
         assert any("nose to nose with 1: turning away" in s for s in node.log)
     else:
         assert all(r == 0.0 for r in after)                  # the lower id waits for the other to leave
+
+
+# -- the target on NMEA 2000 ---------------------------------------------------------------------------
+
+def test_the_target_on_nmea_2000_alone_drives_the_node_onto_its_path():
+    from mpf_outer.nmea2000 import TargetFixDecoder, target_pgns
+    from mpf_outer.paths import Circle
+    lp = Loop()
+    lp.engage_by_operator()
+    decoder, sid = TargetFixDecoder(), [0]
+
+    def via_n2k(t):
+        for truth in lp.target.pop_fixes():              # the target's 1 Hz fixes, as PGNs on a bus
+            for frame in target_pgns(truth, ORIGIN, sid=sid[0] % 253):
+                fix = decoder.feed(frame, t)
+                if fix is not None:
+                    lp.node.handle_n2k_fix(fix, t)
+            sid[0] += 1
+        return []
+    lp.inject = via_n2k
+    inner = lp.target.pop_outgoing
+    lp.target.pop_outgoing = lambda: [m for m in inner() if m.get_type() == "HEARTBEAT"]   # no MAVLink fixes
+    lp.run(300.0)
+    assert lp.node.state == "engaged" and lp.node.stats.target_fixes > 290 and lp.node.stats.target_rejected == 0
+    tgt = lp.target.truth
+    R_t = np.array([[math.cos(tgt.yaw_rad), -math.sin(tgt.yaw_rad)], [math.sin(tgt.yaw_rad), math.cos(tgt.yaw_rad)]])
+    p_d = tgt.pos_ned_m + R_t @ Circle(radius_m=25.0).position(lp.node.controller.gamma)
+    st = lp.vehicle.state
+    assert np.linalg.norm(st.pos_ned_m + st.R[:, 0] - p_d) < 0.5
+
+
+def test_the_shell_reads_the_target_bus():
+    from mpf_outer.run import N2kLink
+    from sitl.nmea2000 import Nmea2000Publisher
+    lp = Loop()
+    link = N2kLink("virtual", "mpf-test-target")
+    try:
+        published = 0
+        with Nmea2000Publisher("virtual", "mpf-test-target") as pub:
+            for k in range(3):
+                lp.target.advance(float(k + 1))
+                for truth in lp.target.pop_fixes():
+                    pub.publish(truth, ORIGIN)
+                    published += 1
+            fixes = list(link.fixes(10.0))
+        assert published >= 3 and len(fixes) == published and all(f.heading_rad is not None for f in fixes)
+        for f in fixes:
+            lp.node.handle_n2k_fix(f, 10.0)
+        assert lp.node.stats.target_fixes == 1            # one receive time: the later two are stale
+    finally:
+        link.close()

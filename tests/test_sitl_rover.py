@@ -265,10 +265,8 @@ def test_position_target_drives_there_and_reports_reached():
 def test_guided_timeout_stops_and_holds_position():
     v = vehicle(GUID_TIMEOUT=2.0)
     guided_armed(v)
-    t_last = None
     for k in range(50):
         velocity(v, 1.5, 0.0, 0.0)
-        t_last = v.t
         v.advance(v.t + 0.1)
     texts = []
     for k in range(300):

@@ -2,7 +2,6 @@
 signing, and hostile input. Each test runs the server on its own thread with
 free ports and stops it; every wait is bounded."""
 
-import os
 import socket
 import threading
 import time
