@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 from mpf_outer.errors import MpfError
@@ -121,11 +122,56 @@ def cmd_sitl(args) -> int:
               flush=True)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
+    truth = TruthLog(os.path.join(args.log_dir, "truth.csv"), eps) if args.log_dir else None
     try:
-        server.run(duration_s=args.duration)
+        server.run(duration_s=args.duration, on_tick=truth)
     finally:
         server.close()
+        if truth is not None:
+            truth.close()
     return 0
+
+
+class TruthLog:
+    """The SITL's ground truth every 0.1 s of simulation time, long format for pandas:
+    ``t_s, t_fleet_s, sysid, north_m, east_m, yaw_rad, vn_ms, ve_ms, yaw_rate_rads, speed_ms`` (the
+    vehicles' and the target's; ``t_fleet_s`` is the SYSTEM_TIME the vehicles send)."""
+
+    FIELDS = ("t_s", "t_fleet_s", "sysid", "north_m", "east_m", "yaw_rad", "vn_ms", "ve_ms", "yaw_rate_rads",
+              "speed_ms")
+
+    def __init__(self, path: str, endpoints, period_s: float = 0.1):
+        import csv
+
+        from sitl.rover import UNIX_EPOCH_AT_BOOT_S
+
+        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+        self._fh = open(path, "w", newline="")
+        self._w = csv.writer(self._fh)
+        self._w.writerow(self.FIELDS)
+        self._eps, self._period, self._next = endpoints, period_s, 0.0
+        self._epoch = UNIX_EPOCH_AT_BOOT_S
+
+    def __call__(self, t_sim: float) -> None:
+        if t_sim < self._next:
+            return
+        self._next += self._period * (1 + int((t_sim - self._next) // self._period))
+        for ep in self._eps:
+            ent = ep.entity
+            if hasattr(ent, "state"):            # a vehicle
+                st = ent.state
+                yaw = math.atan2(st.R[1, 0], st.R[0, 0])
+                v = st.speed_ms * st.R[:, 0]
+                row = (*st.pos_ned_m[:2], yaw, v[0], v[1], float(st.rates_rads[-1]), st.speed_ms)
+            else:                                 # the target
+                tr = ent.truth
+                row = (*tr.pos_ned_m[:2], tr.yaw_rad, *tr.vel_ned_ms[:2], tr.yaw_rate_rads,
+                       math.hypot(*tr.vel_ned_ms[:2]))
+            self._w.writerow([f"{ent.t:.3f}", f"{self._epoch + ent.t:.3f}", ep.sysid,
+                              *(f"{float(x):.4f}" for x in row)])
+
+    def close(self) -> None:
+        self._fh.close()
 
 
 def cmd_hub(args) -> int:
@@ -208,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--out", type=_hostport, action="append", default=[], metavar="HOST:PORT",
                     help="also stream every vehicle's and the target's messages to HOST:PORT (e.g. a hub)")
     st.add_argument("--key", metavar="PASSPHRASE", help="MAVLink 2 signing passphrase")
+    st.add_argument("--log-dir", metavar="DIR", help="write DIR/truth.csv: the vehicles' and target's true states")
     st.set_defaults(func=cmd_sitl)
     hb = sub.add_parser("hub", help="a MAVLink UDP hub: every datagram to every other peer")
     hb.add_argument("--port", type=_port, default=14600)

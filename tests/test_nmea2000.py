@@ -485,6 +485,7 @@ MULTICAST_TRUTH = dict(t=3.0, pos=[-40.0, 65.0], yaw=math.radians(200.0), vel=[-
 PUBLISHER_CODE = r"""
 import json, sys, time
 import numpy as np
+from sitl.nmea2000 import Nmea2000Publisher
 from sitl.target import TargetTruth
 a = json.loads(sys.argv[1])
 tr = TargetTruth(a["t"], np.array(a["pos"]), a["yaw"], np.array(a["vel"]), a["rate"])

@@ -1,0 +1,172 @@
+"""Metrics from the logs of a MAVLink run: the SITL's ``truth.csv`` and each
+node's ``node<id>.csv``, on one grid of fleet time, into the same
+:class:`fleet.sim.Trace` the in-process simulation fills, so the same
+:func:`fleet.metrics.compute_metrics` and the same plots serve both.
+
+A run directory holds ``fleet.toml`` (the fleet file as run, connections
+included), ``truth.csv`` (when the vehicles were simulated), ``node<id>.csv``
+per vehicle, ``node<id>.tlog`` and, from ``mpf-fleet demo`` / ``run``,
+``run.json`` (wall time, exit codes). Without ``truth.csv`` (a field run) the
+vehicles' positions come from the nodes' CSVs and the target's from their
+estimates, and the metrics say so (``"truth": "node estimates"``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from mpf_outer.errors import ConfigError
+
+from .scenario import load_scenario
+from .sim import SimResult, Trace
+
+GRID_S = 0.1
+
+
+def _columns(path: Path) -> dict:
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        raise ConfigError(f"{path}: no rows")
+    out = {}
+    for key in rows[0]:
+        vals = [r[key] for r in rows]
+        try:
+            out[key] = np.array([float(v) if v != "" else np.nan for v in vals])
+        except ValueError:
+            out[key] = np.array(vals)
+    return out
+
+
+def _interp(grid, t, y):
+    ok = np.isfinite(t) & np.isfinite(y)
+    if ok.sum() < 2:
+        return np.full(grid.shape, np.nan)
+    return np.interp(grid, t[ok], y[ok], left=np.nan, right=np.nan)
+
+
+def _interp_angle(grid, t, a):
+    ok = np.isfinite(t) & np.isfinite(a)
+    return np.interp(grid, t[ok], np.unwrap(a[ok]), left=np.nan, right=np.nan)
+
+
+def _previous(grid, t, y):
+    """The value held at each grid time (for flags and labels)."""
+    idx = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)
+    return y[idx]
+
+
+def load_run(run_dir) -> SimResult:
+    run_dir = Path(run_dir)
+    if not (run_dir / "fleet.toml").is_file():
+        raise ConfigError(f"{run_dir}: no fleet.toml (not a run directory)")
+    scn = load_scenario(str(run_dir / "fleet.toml"))
+    ids = [v.id for v in scn.vehicles]
+    nodes = {}
+    for vid in ids:
+        p = run_dir / f"node{vid}.csv"
+        if not p.is_file():
+            raise ConfigError(f"{run_dir}: no node{vid}.csv (vehicle {vid} logged nothing)")
+        nodes[vid] = _columns(p)
+    truth = _columns(run_dir / "truth.csv") if (run_dir / "truth.csv").is_file() else None
+    meta = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").is_file() else {}
+
+    epoch = meta.get("epoch_s")
+    if epoch is None:
+        epoch = float(np.nanmin(truth["t_fleet_s"] - truth["t_s"])) if truth is not None else \
+            min(float(np.nanmin(n["t_fleet_s"])) for n in nodes.values())
+    t0 = max(float(np.nanmin(n["t_fleet_s"])) for n in nodes.values())
+    t1 = min(float(np.nanmax(n["t_fleet_s"])) for n in nodes.values())
+    if not t1 > t0 + 10 * GRID_S:
+        raise ConfigError(f"{run_dir}: the nodes' logs do not overlap in fleet time")
+    grid_f = np.arange(math.ceil(t0 / GRID_S) * GRID_S, t1, GRID_S)
+    t = grid_f - epoch
+    steps, N = len(grid_f), len(ids)
+
+    if truth is not None:
+        tgt = truth["sysid"] == scn.target_link.sysid
+        tt = truth["t_fleet_s"][tgt]
+        target_pos = np.stack([_interp(grid_f, tt, truth["north_m"][tgt]),
+                               _interp(grid_f, tt, truth["east_m"][tgt])], axis=1)
+        target_yaw = _interp_angle(grid_f, tt, truth["yaw_rad"][tgt])
+        target_vel = np.stack([_interp(grid_f, tt, truth["vn_ms"][tgt]), _interp(grid_f, tt, truth["ve_ms"][tgt])],
+                              axis=1)
+    else:                                    # a field run: the first node's estimate stands in for the truth
+        n0 = nodes[ids[0]]
+        target_pos = np.stack([_interp(grid_f, n0["t_fleet_s"], n0["target_n_m"]),
+                               _interp(grid_f, n0["t_fleet_s"], n0["target_e_m"])], axis=1)
+        target_yaw = _interp_angle(grid_f, n0["t_fleet_s"], n0["target_yaw_rad"])
+        target_vel = np.stack([_interp(grid_f, n0["t_fleet_s"], n0["target_vn_ms"]),
+                               _interp(grid_f, n0["t_fleet_s"], n0["target_ve_ms"])], axis=1)
+
+    f = lambda: np.full((steps, N), np.nan)      # noqa: E731
+    pos, yaw, err, gamma, spd, rate = np.full((steps, N, 2), np.nan), f(), f(), f(), f(), f()
+    v_r, g_e, g_w, d_w = f(), f(), f(), f()
+    d_v, vel_est = np.full((steps, N, 2), np.nan), np.full((steps, N, 2), np.nan)
+    saturated, turning = np.zeros((steps, N), bool), np.zeros((steps, N), bool)
+    setpoints = out_of_limits = nans = 0
+    for i, vid in enumerate(ids):
+        n = nodes[vid]
+        tn = n["t_fleet_s"]
+        if truth is not None:
+            mine = truth["sysid"] == vid
+            tv = truth["t_fleet_s"][mine]
+            pos[:, i, 0] = _interp(grid_f, tv, truth["north_m"][mine])
+            pos[:, i, 1] = _interp(grid_f, tv, truth["east_m"][mine])
+            yaw[:, i] = _interp_angle(grid_f, tv, truth["yaw_rad"][mine])
+        else:
+            pos[:, i, 0] = _interp(grid_f, tn, n["pos_n_m"])
+            pos[:, i, 1] = _interp(grid_f, tn, n["pos_e_m"])
+            yaw[:, i] = _interp(grid_f, tn, n["heading_unwrapped_rad"])
+        gamma[:, i] = _interp(grid_f, tn, n["gamma_m"])
+        spd[:, i] = _previous(grid_f, tn, n["speed_cmd_ms"])
+        rate[:, i] = _previous(grid_f, tn, n["yaw_rate_cmd_rads"])
+        for arr, key in ((v_r, "v_r_ms"), (g_e, "g_e_ms"), (g_w, "g_w_ms"), (d_w, "d_w_hat_rads")):
+            arr[:, i] = _interp(grid_f, tn, n[key])
+        d_v[:, i, 0], d_v[:, i, 1] = _interp(grid_f, tn, n["d_v_hat_n_ms"]), _interp(grid_f, tn, n["d_v_hat_e_ms"])
+        vel_est[:, i, 0] = _interp(grid_f, tn, n["target_vn_ms"])
+        vel_est[:, i, 1] = _interp(grid_f, tn, n["target_ve_ms"])
+        saturated[:, i] = _previous(grid_f, tn, n["saturated"]) > 0.5
+        turning[:, i] = _previous(grid_f, tn, n["mode"]) == "turning"
+        # the true MPF error (5): the vehicle's true pose against the true target and the node's gamma
+        spec = scn.vehicles[i]
+        eps = np.array(spec.controller.epsilon_m)
+        for k in range(steps):
+            if not (np.isfinite(gamma[k, i]) and np.isfinite(yaw[k, i]) and np.isfinite(target_yaw[k])):
+                continue
+            c, s = math.cos(yaw[k, i]), math.sin(yaw[k, i])
+            ct, st = math.cos(target_yaw[k]), math.sin(target_yaw[k])
+            pp = spec.path.position(gamma[k, i])
+            p_d = target_pos[k] + np.array([ct * pp[0] - st * pp[1], st * pp[0] + ct * pp[1]])
+            nose = pos[k, i] + np.array([c * eps[0] - s * eps[1], s * eps[0] + c * eps[1]])
+            err[k, i] = float(np.hypot(*(nose - p_d)))
+        lim = spec.controller.limits
+        cmd_v, cmd_r = n["speed_cmd_ms"], n["yaw_rate_cmd_rads"]
+        setpoints += len(cmd_v)
+        finite = np.isfinite(cmd_v) & np.isfinite(cmd_r)
+        nans += int((~finite).sum())
+        out_of_limits += int(((cmd_v[finite] < lim.speed_min_ms - 1e-6) | (cmd_v[finite] > lim.speed_max_ms + 1e-6)
+                              | (np.abs(cmd_r[finite]) > lim.rate_max_rads + 1e-6)).sum())
+    vel_err = np.linalg.norm(vel_est - target_vel[:, None, :], axis=2)
+    trace = Trace(t=t, target_pos_ned_m=target_pos, target_yaw_rad=target_yaw, pos_ned_m=pos, yaw_rad=yaw,
+                  mpf_error_m=err, gamma_m=gamma, speed_cmd_ms=spd, yaw_rate_cmd_rads=rate, saturated=saturated,
+                  turning=turning, v_r=v_r, g_e=g_e, g_w=g_w, d_v_hat_ned_ms=d_v, d_w_hat_rads=d_w,
+                  target_vel_err_ms=vel_err, target_vel_est_ned_ms=vel_est, target_vel_true_ned_ms=target_vel)
+    valid = np.isfinite(err).all(axis=1)     # the instants every vehicle is logged
+    trace = _select(trace, valid)
+    return SimResult(scenario=scn, trace=trace, vehicle_ids=ids, setpoints=setpoints,
+                     setpoints_out_of_limits=out_of_limits, setpoints_nan=nans,
+                     wall_s=float(meta.get("wall_s", float("nan"))),
+                     counters={"truth": "sitl" if truth is not None else "node estimates"})
+
+
+def _select(trace: Trace, rows) -> Trace:
+    return Trace(**{k: v[rows] for k, v in vars(trace).items()})
+
+
+__all__ = ["load_run"]
