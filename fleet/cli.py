@@ -3,6 +3,9 @@
     mpf-fleet sim SCENARIO [--seed N] [--duration S] [--json FILE] [--noise-free]
     mpf-fleet paper [--seeds N] [--duration S] [--workers N] [--json FILE]
     mpf-fleet scenarios
+    mpf-fleet demo [--out DIR] [--speedup X] [--duration S]
+    mpf-fleet run FLEET.toml [--out DIR] [--speedup X] [--duration S] [--print-commands]
+    mpf-fleet report DIR [--json]      mpf-fleet plot DIR      mpf-fleet compare DIR [DIR ...]
     mpf-fleet sitl SCENARIO [--port P] [--speedup X] [--duration S] [--out HOST:PORT] [--key K]
     mpf-fleet hub [--port P]
 
@@ -18,6 +21,10 @@ import json
 import math
 import os
 import sys
+import time
+from pathlib import Path
+
+import numpy as np
 
 from mpf_outer.errors import MpfError
 
@@ -98,6 +105,133 @@ def cmd_scenarios(args) -> int:
 
     for name in BUILTIN:
         print(f"{name:12s} {load_scenario(name).description}")
+    return 0
+
+
+def _finish(out, record, args) -> int:
+    """Metrics, plots and the summary of a MAVLink run; the exit status of its health checks."""
+    from .metrics import compute_metrics, summary_table
+    from .report import load_run
+
+    problems = list(record.get("problems", []))
+    try:
+        result = load_run(out)
+    except MpfError as exc:
+        problems.append(f"no metrics: {exc}")
+        result = None
+    if result is not None:
+        metrics = compute_metrics(result)
+        metrics["run"] = {k: record.get(k) for k in ("speedup", "wall_s", "healthy", "problems", "exit_codes")}
+        if metrics["setpoints_nan"] or metrics["setpoints_out_of_limits"]:
+            problems.append("NaN or out-of-limit setpoints in the logs")
+        (Path(out) / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        print(summary_table(metrics))
+        try:
+            from .plots import plot_run
+            pngs = plot_run(result, out)
+            print(f"plots: {', '.join(p.name for p in pngs)}")
+        except MpfError as exc:
+            print(f"no plots: {exc}")
+        if getattr(args, "json", False):
+            print(json.dumps(metrics))
+    for p in problems:
+        print(f"PROBLEM: {p}")
+    print(f"everything is in {out}/ (metrics.json, node<id>.csv, node<id>.tlog, truth.csv, *.png)")
+    return 0 if not problems else 1
+
+
+def _out_dir(args, name: str) -> str:
+    if args.out:
+        return args.out
+    return f"./mpf-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def cmd_demo(args) -> int:
+    from .launch import run_loopback
+    from .scenario import load_scenario
+
+    scn = load_scenario("paper-dob3")
+    out = _out_dir(args, "demo")
+    print(f"paper-dob3 (section 4.1, observer law (17)): the target and three vehicles in the SITL, one node per "
+          f"vehicle, MAVLink on 127.0.0.1; {args.duration:.0f} s simulated at {args.speedup:g}x")
+    record = run_loopback(scn, out, speedup=args.speedup, duration_s=args.duration, progress=not args.no_progress)
+    print(f"ran in {record['wall_s']:.0f} s wall")
+    return _finish(out, record, args)
+
+
+def cmd_run(args) -> int:
+    from .launch import Fleet, run_loopback
+    from .scenario import load_scenario
+
+    scn = load_scenario(args.fleet)
+    duration = args.duration or scn.duration_s
+    external = [v.id for v in scn.vehicles if v.connection != "sitl"]
+    if args.print_commands or external:
+        cmds = [f"mpf-outer run --fleet {args.fleet} --vehicle {v.id}" for v in scn.vehicles]
+        if args.print_commands:
+            print("\n".join(cmds))
+            return 0
+        if len(external) != len(scn.vehicles):
+            raise MpfError("vehicles: all 'sitl' (a loopback fleet) or all with a connection (real or external "
+                           "vehicles), not a mix")
+        out = Path(_out_dir(args, scn.name))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "fleet.toml").write_text(Path(args.fleet).read_text())
+        fl = Fleet(out)
+        print(f"starting {len(cmds)} nodes; logs in {out}/ (Ctrl-C stops them)")
+        try:
+            for v in scn.vehicles:
+                fl.start(f"node{v.id}", ["-m", "mpf_outer.run", "run", "--fleet", args.fleet, "--vehicle", str(v.id),
+                                         "--duration", str(duration), "--log-dir", str(out)])
+            for nm, p in fl.procs.items():
+                p.wait()
+        finally:
+            fl.stop()
+        codes = {nm: p.returncode for nm, p in fl.procs.items()}
+        return 0 if all(c == 0 for c in codes.values()) else 1
+    out = _out_dir(args, scn.name)
+    record = run_loopback(scn, out, speedup=args.speedup, duration_s=duration, progress=not args.no_progress)
+    print(f"ran in {record['wall_s']:.0f} s wall")
+    return _finish(out, record, args)
+
+
+def cmd_report(args) -> int:
+    rec_path = Path(args.dir) / "run.json"
+    record = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
+    return _finish(args.dir, record, args)
+
+
+def cmd_plot(args) -> int:
+    from .plots import plot_run
+    from .report import load_run
+
+    pngs = plot_run(load_run(args.dir), args.dir)
+    print("\n".join(str(p) for p in pngs))
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from .metrics import compute_metrics
+    from .plots import plot_compare
+    from .report import load_run
+
+    results, rows = {}, []
+    for d in args.dirs:
+        res = load_run(d)
+        name = f"{Path(d).name}"
+        results[name] = res
+        m = compute_metrics(res)
+        errs = [v["mpf_error_p95_m"] for v in m["vehicles"].values()]
+        tvs = [v["yaw_rate_total_variation_rads"] for v in m["vehicles"].values()]
+        rows.append((name, m["scenario"], max(errs), float(np.median(tvs)), m["gamma_disagreement_p95_m"],
+                     m["target_velocity_error_rms_ms"]))
+    print(f"{'run':30s} {'scenario':14s} {'worst p95 err':>13s} {'yaw-rate TV':>11s} {'gamma p95':>9s} "
+          f"{'v_t err':>8s}")
+    print(f"{'':30s} {'':14s} {'[m]':>13s} {'[rad/s/s]':>11s} {'[m]':>9s} {'[m/s]':>8s}")
+    for r in rows:
+        print(f"{r[0][:30]:30s} {r[1][:14]:14s} {r[2]:13.3f} {r[3]:11.4f} {r[4]:9.3f} {r[5]:8.4f}")
+    out = plot_compare(results, args.out or "compare.png")
+    print(f"overlay: {out}")
     return 0
 
 
@@ -245,6 +379,34 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--json", metavar="FILE")
     pp.set_defaults(func=cmd_paper)
     sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
+    d = sub.add_parser("demo", help="the paper's section 4.1 mission over MAVLink: SITL, nodes, metrics, plots")
+    d.add_argument("--out", metavar="DIR", help="where everything goes (default ./mpf-demo-<timestamp>)")
+    d.add_argument("--speedup", type=_positive_float, default=8.0, help="simulated s per wall s (default 8)")
+    d.add_argument("--duration", type=_positive_float, default=900.0, metavar="S", help="simulated s (900)")
+    d.add_argument("--no-progress", action="store_true")
+    d.add_argument("--json", action="store_true", help="also print the metrics as one JSON line")
+    d.set_defaults(func=cmd_demo)
+    r = sub.add_parser("run", help="run a fleet file: SITL vehicles over loopback, or nodes for real ones")
+    r.add_argument("fleet", metavar="FLEET.toml")
+    r.add_argument("--out", metavar="DIR")
+    r.add_argument("--speedup", type=_positive_float, default=8.0)
+    r.add_argument("--duration", type=_positive_float, metavar="S")
+    r.add_argument("--print-commands", action="store_true",
+                   help="print the per-vehicle mpf-outer commands for a distributed deployment")
+    r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_run)
+    rp = sub.add_parser("report", help="recompute metrics.json and the plots from a run directory's logs")
+    rp.add_argument("dir")
+    rp.add_argument("--json", action="store_true")
+    rp.set_defaults(func=cmd_report)
+    pl = sub.add_parser("plot", help="redraw the plots of a run directory")
+    pl.add_argument("dir")
+    pl.set_defaults(func=cmd_plot)
+    cp = sub.add_parser("compare", help="a table and an overlay plot of several runs")
+    cp.add_argument("dirs", nargs="+", metavar="DIR")
+    cp.add_argument("--out", metavar="PNG", help="overlay plot (default compare.png)")
+    cp.set_defaults(func=cmd_compare)
     st = sub.add_parser("sitl", help="the SITL vehicles and target of a fleet file, over MAVLink/UDP")
     st.add_argument("scenario")
     st.add_argument("--port", type=_port, default=5760, help="first vehicle's UDP port; the target after the last")
@@ -270,6 +432,9 @@ def main(argv=None) -> int:
     except MpfError as exc:
         print(f"mpf-fleet: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("mpf-fleet: interrupted; every process it started has been stopped", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -1,0 +1,188 @@
+"""Run a fleet file over MAVLink on 127.0.0.1: the hub, the SITL of the fleet
+file (vehicles and target), and one ``mpf-outer`` node process per vehicle,
+then the metrics and plots from their logs.
+
+Everything the run leaves is in one directory:
+
+* ``fleet.toml``: the fleet file as run (ports filled in), so ``mpf-fleet
+  report DIR`` can recompute everything later;
+* ``truth.csv`` (the SITL's ground truth), ``node<id>.csv``, ``node<id>.tlog``
+  (MAVProxy / MAVExplorer / ``mavlogdump.py``), ``node<id>.log`` (what each node
+  printed), ``sitl.log``;
+* ``run.json`` (wall time, speed-up, exit codes, health), ``metrics.json`` (the
+  schema of ``mpf-fleet sim``) and the PNGs of :mod:`fleet.plots`.
+
+Every process started is stopped on success, on failure and on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomli_w
+
+from mpf_outer.errors import MpfError
+
+from .scenario import Scenario
+
+EPOCH_S = 1_700_000_000.0          # the SITL's SYSTEM_TIME at simulation time 0 (sitl.rover)
+
+
+def free_udp_block(n: int, attempts: int = 200) -> int:
+    """The first of ``n`` consecutive UDP ports free on 127.0.0.1 (checked by binding them)."""
+    for _ in range(attempts):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + n >= 65536:
+            continue
+        held = []
+        try:
+            for p in range(base, base + n):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                held.append(t)
+                t.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for t in held:
+                t.close()
+    raise MpfError(f"no block of {n} free UDP ports on 127.0.0.1")
+
+
+def resolved_fleet(scn: Scenario, base: int, hub: int, duration_s: float) -> dict:
+    """The fleet file with every link on 127.0.0.1: vehicle k on ``base + k``, the target after them."""
+    d = copy.deepcopy(scn.source)
+    d["duration_s"] = duration_s
+    if d.get("transient_s", 0.0) >= duration_s:
+        d.pop("transient_s")
+    for k, v in enumerate(d["vehicles"]):
+        v["connection"] = f"udpout:127.0.0.1:{base + k}"
+    d.setdefault("communication", {})["connection"] = f"udpout:127.0.0.1:{hub}"
+    d.setdefault("target", {})["connection"] = f"udpout:127.0.0.1:{base + len(d['vehicles'])}"
+    d.setdefault("node", {}).setdefault("auto_engage", True)
+    return d
+
+
+@dataclass
+class Fleet:
+    """The child processes of one run; :meth:`stop` is safe to call at any point, more than once."""
+
+    out: Path
+    procs: dict = field(default_factory=dict)
+    logs: dict = field(default_factory=dict)
+
+    def start(self, name: str, args: list) -> subprocess.Popen:
+        fh = open(self.out / f"{name}.log", "w")
+        self.logs[name] = fh
+        # own process group: a Ctrl-C in the terminal reaches us, and we stop the children in order
+        p = subprocess.Popen([sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT,
+                             start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        self.procs[name] = p
+        return p
+
+    def wait_for_line(self, name: str, text: str, count: int = 1, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if (self.out / f"{name}.log").read_text().count(text) >= count:
+                return
+            if self.procs[name].poll() is not None:
+                break
+            time.sleep(0.05)
+        raise MpfError(f"{name} did not start (see {self.out / (name + '.log')})")
+
+    def stop(self, names=None, timeout_s: float = 10.0) -> None:
+        names = list(self.procs) if names is None else names
+        for n in names:
+            if self.procs[n].poll() is None:
+                self.procs[n].send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for n in names:
+            p = self.procs[n]
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for n in names:
+            fh = self.logs.get(n)
+            if fh is not None and not fh.closed:
+                fh.close()
+
+
+def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, progress: bool = True) -> dict:
+    """Run ``scn`` over MAVLink on 127.0.0.1 into ``out_dir``; returns the run record (``run.json``)."""
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    n = len(scn.vehicles)
+    base, hub = free_udp_block(n + 1), free_udp_block(1)
+    fleet_file = out / "fleet.toml"
+    fleet_file.write_text(tomli_w.dumps(resolved_fleet(scn, base, hub, duration_s)))
+    fl = Fleet(out)
+    t_wall0 = time.monotonic()
+    record = {"scenario": scn.name, "speedup": speedup, "duration_s": duration_s, "epoch_s": EPOCH_S,
+              "vehicles": [v.id for v in scn.vehicles], "exit_codes": {}, "healthy": False, "problems": []}
+    try:
+        fl.start("hub", ["-m", "fleet.cli", "hub", "--port", str(hub)])
+        fl.wait_for_line("hub", "hub on udp")
+        fl.start("sitl", ["-m", "fleet.cli", "sitl", str(fleet_file), "--port", str(base), "--speedup", str(speedup),
+                          "--duration", str(duration_s + 30.0 * speedup), "--out", f"127.0.0.1:{hub}",
+                          "--log-dir", str(out)])
+        fl.wait_for_line("sitl", "sysid", count=n + 1)
+        for v in scn.vehicles:
+            fl.start(f"node{v.id}", ["-m", "mpf_outer.run", "run", "--fleet", str(fleet_file), "--vehicle", str(v.id),
+                                     "--speedup", str(speedup), "--duration", str(duration_s), "--log-dir", str(out)])
+        nodes = [f"node{v.id}" for v in scn.vehicles]
+        tty = sys.stderr.isatty()
+        bar = tqdm(total=int(duration_s), unit="sim s", disable=not (progress and tty), mininterval=0.5,
+                   desc=f"{scn.name} x{speedup:g}",
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} sim s [{elapsed}<{remaining}]")
+        next_line = 0.0                      # without a terminal: a line every tenth of the run
+        t_nodes0 = time.monotonic()
+        deadline = t_nodes0 + duration_s / speedup + 60.0
+        while time.monotonic() < deadline:
+            done = [nm for nm in nodes if fl.procs[nm].poll() is not None]
+            bar.n = min(int((time.monotonic() - t_nodes0) * speedup), int(duration_s))
+            bar.refresh()
+            if progress and not tty and bar.n >= next_line:
+                print(f"  {bar.n:5d} / {int(duration_s)} sim s", file=sys.stderr, flush=True)
+                next_line += duration_s / 10.0
+            if len(done) == len(nodes):
+                break
+            failed = [nm for nm in done if fl.procs[nm].returncode != 0]
+            if failed or fl.procs["sitl"].poll() is not None:
+                record["problems"].append(f"stopped early: {', '.join(failed) or 'sitl'} exited")
+                break
+            time.sleep(0.25)
+        bar.n = bar.total if not record["problems"] else bar.n
+        bar.close()
+    finally:
+        fl.stop([nm for nm in fl.procs if nm.startswith("node")])
+        fl.stop()
+    record["wall_s"] = round(time.monotonic() - t_wall0, 1)
+    record["exit_codes"] = {nm: p.returncode for nm, p in fl.procs.items()}
+    for v in scn.vehicles:
+        log = (out / f"node{v.id}.log").read_text()
+        rc = fl.procs[f"node{v.id}"].returncode
+        if rc != 0:
+            record["problems"].append(f"node {v.id} exited with {rc} (see node{v.id}.log)")
+        if "engaged: " not in log:
+            record["problems"].append(f"vehicle {v.id} never engaged (see node{v.id}.log)")
+    record["healthy"] = not record["problems"]
+    (out / "run.json").write_text(json.dumps(record, indent=2))
+    return record
+
+
+__all__ = ["run_loopback", "resolved_fleet", "free_udp_block", "Fleet"]
