@@ -186,9 +186,12 @@ class Scenario:
 # -- loading -----------------------------------------------------------------
 
 def _deep_merge(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``, table by table; a table whose ``type`` changes is replaced whole
+    (a straight target does not inherit a circle's radius)."""
     out = copy.deepcopy(base)
     for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and v.get("type", out[k].get("type")) \
+                == out[k].get("type"):
             out[k] = _deep_merge(out[k], v)
         else:
             out[k] = copy.deepcopy(v)

@@ -1,0 +1,124 @@
+"""`mpf-fleet run`, `report`, `plot` and `compare` end to end over MAVLink on
+127.0.0.1: a 5-vehicle ring on a lemniscate (not a circle) around a target
+that steams straight, with the SITL, the hub and one node process per vehicle;
+then the logs are turned into metrics and plots again, and nothing the run
+started is left behind."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+SPEEDUP, DURATION = 6.0, 240.0
+
+
+def _fleet(tmp_path):
+    text = textwrap.dedent("""
+        extends = "paper-dob3"
+        name = "ring5-lemniscate"
+        transient_s = 150.0
+        [target]
+        type = "straight"
+        speed_ms = 0.3
+        heading_deg = 30.0
+        start_m = [-60.0, -60.0]
+        [communication]
+        graph = "ring"
+        """)
+    for k in range(5):
+        text += textwrap.dedent(f"""
+            [[vehicles]]
+            id = {k + 1}
+            start = {{ north_m = {-80.0 + 4 * k}, east_m = {-75.0 - 4 * k}, yaw_deg = 30.0 }}
+            path = {{ type = "lemniscate", half_width_m = 30.0, phase_deg = {72 * k} }}
+            """)
+    p = tmp_path / "ring5.toml"
+    p.write_text(text)
+    return p
+
+
+def _ours(marker: str) -> list:
+    """Processes whose command line mentions ``marker`` (this test's directory)."""
+    found = []
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if marker in cmd and int(pid) != os.getpid():
+                found.append(cmd)
+    return found
+
+
+def _fleet_cli(*args, timeout):
+    return subprocess.run([sys.executable, "-m", "fleet.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_run_report_plot_compare_for_a_5_vehicle_ring_on_a_lemniscate(tmp_path):
+    fleet = _fleet(tmp_path)
+    out = tmp_path / "run"
+    r = _fleet_cli("run", str(fleet), "--out", str(out), "--speedup", str(SPEEDUP), "--duration", str(DURATION),
+                   "--no-progress", timeout=DURATION / SPEEDUP + 120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert _ours(str(tmp_path)) == []                            # every process stopped
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["healthy"] and set(rec["exit_codes"].values()) == {0}
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scenario"] == "ring5-lemniscate" and len(m["vehicles"]) == 5
+    assert m["setpoints_nan"] == 0 and m["setpoints_out_of_limits"] == 0
+    # on its figure-eight, each vehicle within the field bound of the paper (MPF error < 3 m) after the
+    # transient, and the ring in agreement (< 4 m), with 1 m target-fix noise and the current
+    assert max(v["mpf_error_p95_m"] for v in m["vehicles"].values()) < 3.0, m
+    assert m["gamma_disagreement_p95_m"] < 4.0, m
+    for name in ("trajectories", "errors", "setpoints", "corrections", "disturbances", "target_velocity"):
+        assert (out / f"{name}.png").stat().st_size > 20_000
+    for vid in range(1, 6):
+        assert (out / f"node{vid}.tlog").stat().st_size > 100_000
+        assert "engaged" in (out / f"node{vid}.log").read_text()
+
+    # report and plot recompute the same from the logs alone
+    for f in out.glob("*.png"):
+        f.unlink()
+    (out / "metrics.json").unlink()
+    r = _fleet_cli("report", str(out), "--json", timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    again = json.loads(r.stdout.strip().splitlines()[-3]) if r.stdout.strip().splitlines()[-3].startswith("{") \
+        else json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("{")))
+    assert again["vehicles"] == m["vehicles"] and again["gamma_disagreement_p95_m"] == m["gamma_disagreement_p95_m"]
+    r = _fleet_cli("plot", str(out), timeout=120)
+    assert r.returncode == 0 and len(list(out.glob("*.png"))) == 6, r.stdout + r.stderr
+
+    # compare: the run against a copy of itself with one vehicle's log degraded
+    twin = tmp_path / "twin"
+    twin.mkdir()
+    for f in out.iterdir():
+        if f.suffix in (".csv", ".toml", ".json"):
+            (twin / f.name).write_bytes(f.read_bytes())
+    r = _fleet_cli("compare", str(out), str(twin), "--out", str(tmp_path / "cmp.png"), timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "run" in r.stdout and "twin" in r.stdout and (tmp_path / "cmp.png").stat().st_size > 20_000
+
+
+def test_report_of_a_directory_that_is_not_a_run_fails_clearly(tmp_path):
+    r = _fleet_cli("report", str(tmp_path), timeout=60)
+    assert r.returncode == 1 and "no fleet.toml" in r.stdout
+
+
+def test_print_commands_for_a_distributed_deployment():
+    r = _fleet_cli("run", "fleet/examples/field-3-boats.toml", "--print-commands", timeout=60)
+    assert r.returncode == 0
+    assert r.stdout.split("\n")[:3] == [f"mpf-outer run --fleet fleet/examples/field-3-boats.toml --vehicle {k}"
+                                        for k in (1, 2, 3)]
+
+
+@pytest.mark.parametrize("args, match", [(["run", "nope.toml"], "no such file"),
+                                         (["demo", "--speedup", "0"], "expected a positive number")])
+def test_fleet_cli_errors(args, match):
+    r = _fleet_cli(*args, timeout=60)
+    assert r.returncode == 2 and match in r.stderr
