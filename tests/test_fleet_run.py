@@ -122,3 +122,39 @@ def test_print_commands_for_a_distributed_deployment():
 def test_fleet_cli_errors(args, match):
     r = _fleet_cli(*args, timeout=60)
     assert r.returncode == 2 and match in r.stderr
+
+
+def test_ctrl_c_stops_every_process_and_frees_every_port(tmp_path):
+    import signal
+    import socket
+    import time
+    import tomllib
+    fleet = _fleet(tmp_path)
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "run", str(fleet), "--out", str(out), "--speedup", "5",
+                          "--duration", "3000", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not all(
+                (out / f"node{k}.log").is_file() and "engaged: " in (out / f"node{k}.log").read_text()
+                for k in range(1, 6)):
+            time.sleep(0.5)
+        assert len(_ours(str(tmp_path))) >= 7                   # hub, SITL, five nodes (and the fleet)
+        p.send_signal(signal.SIGINT)
+        output, _ = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130 and "every process it started has been stopped" in output
+    assert _ours(str(tmp_path)) == []
+    run = tomllib.loads((out / "fleet.toml").read_text())
+    ports = [int(v["connection"].rsplit(":", 1)[1]) for v in run["vehicles"]]
+    ports += [int(run["target"]["connection"].rsplit(":", 1)[1]),
+              int(run["communication"]["connection"].rsplit(":", 1)[1])]
+    for port in ports:                                         # nothing still listens on them
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", port))
+    for k in range(1, 6):                                      # each node said goodbye properly
+        assert "stopping: sent one zero setpoint" in (out / f"node{k}.log").read_text()
