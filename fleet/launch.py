@@ -137,45 +137,48 @@ def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, p
     try:
         fl.start("hub", ["-m", "fleet.cli", "hub", "--port", str(hub)])
         fl.wait_for_line("hub", "hub on udp")
+        # the nodes first (they wait for their autopilots), then the SITL: simulation time 0 is the
+        # mission's start for target and vehicles alike, as in the in-process simulation; the run
+        # ends when the launcher stops the nodes (SIGTERM: each sends one zero setpoint)
+        for v in scn.vehicles:
+            fl.start(f"node{v.id}", ["-m", "mpf_outer.run", "run", "--fleet", str(fleet_file), "--vehicle", str(v.id),
+                                     "--speedup", str(speedup), "--duration", str(duration_s + 60.0 * speedup),
+                                     "--log-dir", str(out)])
+        for v in scn.vehicles:
+            fl.wait_for_line(f"node{v.id}", "mpf-outer: vehicle")
         fl.start("sitl", ["-m", "fleet.cli", "sitl", str(fleet_file), "--port", str(base), "--speedup", str(speedup),
                           "--duration", str(duration_s + 30.0 * speedup), "--out", f"127.0.0.1:{hub}",
                           "--log-dir", str(out)])
         fl.wait_for_line("sitl", "sysid", count=n + 1)
-        for v in scn.vehicles:
-            fl.start(f"node{v.id}", ["-m", "mpf_outer.run", "run", "--fleet", str(fleet_file), "--vehicle", str(v.id),
-                                     "--speedup", str(speedup), "--duration", str(duration_s), "--log-dir", str(out)])
         nodes = [f"node{v.id}" for v in scn.vehicles]
         tty = sys.stderr.isatty()
         bar = tqdm(total=int(duration_s), unit="sim s", disable=not (progress and tty), mininterval=0.5,
                    desc=f"{scn.name} x{speedup:g}",
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} sim s [{elapsed}<{remaining}]")
         next_line = 0.0                      # without a terminal: a line every tenth of the run
-        t_nodes0 = time.monotonic()
-        deadline = t_nodes0 + duration_s / speedup + 60.0
-        while time.monotonic() < deadline:
-            done = [nm for nm in nodes if fl.procs[nm].poll() is not None]
-            bar.n = min(int((time.monotonic() - t_nodes0) * speedup), int(duration_s))
+        t_sim0 = time.monotonic()
+        end = t_sim0 + duration_s / speedup
+        while time.monotonic() < end:
+            bar.n = min(int((time.monotonic() - t_sim0) * speedup), int(duration_s))
             bar.refresh()
             if progress and not tty and bar.n >= next_line:
                 print(f"  {bar.n:5d} / {int(duration_s)} sim s", file=sys.stderr, flush=True)
                 next_line += duration_s / 10.0
-            if len(done) == len(nodes):
-                break
-            failed = [nm for nm in done if fl.procs[nm].returncode != 0]
-            if failed or fl.procs["sitl"].poll() is not None:
-                record["problems"].append(f"stopped early: {', '.join(failed) or 'sitl'} exited")
+            gone = [nm for nm in nodes + ["sitl", "hub"] if fl.procs[nm].poll() is not None]
+            if gone:
+                record["problems"].append(f"stopped early: {', '.join(gone)} exited")
                 break
             time.sleep(0.25)
         bar.n = bar.total if not record["problems"] else bar.n
         bar.close()
     finally:
-        fl.stop([nm for nm in fl.procs if nm.startswith("node")])
+        fl.stop([nm for nm in fl.procs if nm.startswith("node")])   # first: their zero setpoints reach the SITL
         fl.stop()
     record["wall_s"] = round(time.monotonic() - t_wall0, 1)
     record["exit_codes"] = {nm: p.returncode for nm, p in fl.procs.items()}
     for v in scn.vehicles:
         log = (out / f"node{v.id}.log").read_text()
-        rc = fl.procs[f"node{v.id}"].returncode
+        rc = fl.procs[f"node{v.id}"].returncode if f"node{v.id}" in fl.procs else None
         if rc != 0:
             record["problems"].append(f"node {v.id} exited with {rc} (see node{v.id}.log)")
         if "engaged: " not in log:

@@ -206,6 +206,8 @@ class NodeCore:
         self.log: list = []                 # STATUSTEXT history, for tests and the operator log
         self.errors = deque(maxlen=2000)    # (t, ||e||) of the last setpoints, by the estimate
         self._target_clock = StampMapper()
+        self._vehicle_clock = StampMapper()  # own vehicle's time_boot_ms -> our clock
+        self._t_law = -math.inf
         self._fleet_clock = StampMapper()   # own vehicle's SYSTEM_TIME (Unix, fleet time) -> our clock
         self._follow_target_t = -math.inf
         self._waiting_since = None
@@ -338,7 +340,11 @@ class NodeCore:
             if fix is None:
                 self.stats.invalid_telemetry += 1
             elif self._yaw is not None:
-                self.pose = (t, fix.pos_ned_m[:2], self._yaw)
+                # the pose's own sample time on our clock (least-delay mapping of time_boot_ms): the
+                # law then pairs it with the target predicted to the same instant, and a pose that
+                # waited in a queue adds a delay, not noise
+                t_pose = min(self._vehicle_clock(fix.t_s, t), t)
+                self.pose = (t_pose, fix.pos_ned_m[:2], self._yaw)
                 self._pose_new = True
                 self._achieved = (math.hypot(fix.vel_ned_ms[0], fix.vel_ned_ms[1]), self._achieved[1])
                 self.stats.poses += 1
@@ -478,11 +484,12 @@ class NodeCore:
         period = 1.0 / c.control_rate_hz
         g = self._next_ctrl
         if (self._pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period:
-            lock = max(-0.1 * period, min(0.1 * period, 0.5 * (t - g))) if self._pose_new else 0.0
+            new_pose = self._pose_new
+            lock = max(-0.1 * period, min(0.1 * period, 0.5 * (t - g))) if new_pose else 0.0
             self._pose_new = False
             self._last_ctrl = t
             self._next_ctrl = g + period + lock if t < g + 1.5 * period else t + period
-            self._control(t)
+            self._control(t, new_pose)
         self._operator_values(t)
         self._neighbour_value(t)
 
@@ -547,11 +554,14 @@ class NodeCore:
             return None
         return TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
 
-    def _control(self, t: float) -> None:
-        target = self._target_input(t)
-        _, pos, yaw = self.pose
+    def _control(self, t: float, new_pose: bool = True) -> None:
+        t_pose, pos, yaw = self.pose
+        # the law runs at the pose's sample time; a step on the timer (no new pose) at the present
+        t_law = max(t_pose if new_pose else t, self._t_law + 1e-6)
+        self._t_law = t_law
+        target = self._target_input(t_law)
         cy, sy = math.cos(yaw), math.sin(yaw)
-        sp = self.controller.step(t, pos, np.array([[cy, -sy], [sy, cy]]), target)
+        sp = self.controller.step(t_law, pos, np.array([[cy, -sy], [sy, cy]]), target)
         self.last_setpoint = sp
         if sp.e_body_m:
             self.errors.append((t, math.hypot(*sp.e_body_m)))
