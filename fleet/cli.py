@@ -122,6 +122,7 @@ def _finish(out, record, args) -> int:
     if result is not None:
         metrics = compute_metrics(result)
         metrics["run"] = {k: record.get(k) for k in ("speedup", "wall_s", "healthy", "problems", "exit_codes")}
+        metrics["truth"] = result.counters.get("truth", "sitl")
         if metrics["setpoints_nan"] or metrics["setpoints_out_of_limits"]:
             problems.append("NaN or out-of-limit setpoints in the logs")
         (Path(out) / "metrics.json").write_text(json.dumps(metrics, indent=2))
@@ -190,7 +191,8 @@ def cmd_run(args) -> int:
         codes = {nm: p.returncode for nm, p in fl.procs.items()}
         return 0 if all(c == 0 for c in codes.values()) else 1
     out = _out_dir(args, scn.name)
-    record = run_loopback(scn, out, speedup=args.speedup, duration_s=duration, progress=not args.no_progress)
+    speedup = args.speedup or scn.speedup or 8.0
+    record = run_loopback(scn, out, speedup=speedup, duration_s=duration, progress=not args.no_progress)
     print(f"ran in {record['wall_s']:.0f} s wall")
     return _finish(out, record, args)
 
@@ -389,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a fleet file: SITL vehicles over loopback, or nodes for real ones")
     r.add_argument("fleet", metavar="FLEET.toml")
     r.add_argument("--out", metavar="DIR")
-    r.add_argument("--speedup", type=_positive_float, default=8.0)
+    r.add_argument("--speedup", type=_positive_float, help="simulated s per wall s (default: the file's, else 8)")
     r.add_argument("--duration", type=_positive_float, metavar="S")
     r.add_argument("--print-commands", action="store_true",
                    help="print the per-vehicle mpf-outer commands for a distributed deployment")

@@ -9,7 +9,7 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
 ::
 
     name = "my-mission"          extends = "paper-exp1"  (optional)
-    duration_s = 900.0           seed = 1
+    duration_s = 900.0           seed = 1             speedup = 8.0 (a SITL run's default)
     control_rate_hz = 10.0       physics_rate_hz = 20.0     transient_s = 300.0
     dim = 2
     [origin]        lat_deg, lon_deg, alt_m           shared geodetic origin of the NED frame
@@ -61,7 +61,7 @@ BUILTIN = ("paper-exp1", "paper-exp2", "paper-exp3", "paper-dob3")
 _TOP_KEYS = {
     "name", "description", "extends", "duration_s", "seed", "control_rate_hz", "physics_rate_hz",
     "transient_s", "dim", "origin", "target", "target_fixes", "estimator", "controller",
-    "vehicle_model", "communication", "environment", "vehicles", "node",
+    "vehicle_model", "communication", "environment", "vehicles", "node", "speedup",
 }
 _TARGET_LINK_KEYS = {"sysid", "connection", "source", "n2k_interface", "n2k_channel"}
 _NODE_FLEET_KEYS = {"vehicle_sysid", "target_sysid", "origin", "neighbours", "fleet_sysids", "profile",
@@ -160,6 +160,7 @@ class Scenario:
     target_link: TargetLink
     mesh_connection: str | None
     node: dict          # NodeConfig fields common to every node
+    speedup: float | None
     current: Any
     current_spec: dict
     rate_disturbance_rads: float
@@ -304,6 +305,7 @@ def scenario_from_dict(d: dict) -> Scenario:
     if dim not in (2, 3):
         raise ConfigError(f"dim: must be 2 or 3, got {dim}")
     seed = _number(d, "seed", 1, "", integer=True)
+    speedup = _number(d, "speedup", 8.0, "", positive=True) if "speedup" in d else None
 
     target_spec = dict(d.get("target", {"type": "circle"}))
     if not isinstance(d.get("target", {}), dict):
@@ -397,7 +399,7 @@ def scenario_from_dict(d: dict) -> Scenario:
         transient_s=transient, dim=dim, origin=dict(d.get("origin", {})), target=target,
         target_spec=target_spec, fixes=fixes, estimator=estimator,
         communication=Communication(edges, graph if isinstance(graph, str) else "edges", link),
-        target_link=target_link, mesh_connection=mesh, node=dict(node),
+        target_link=target_link, mesh_connection=mesh, node=dict(node), speedup=speedup,
         current=current, current_spec=current_spec, rate_disturbance_rads=rate_dist,
         vehicles=tuple(vehicles), source=copy.deepcopy(d),
     )

@@ -88,13 +88,24 @@ def test_run_report_plot_compare_for_a_5_vehicle_ring_on_a_lemniscate(tmp_path):
     (out / "metrics.json").unlink()
     r = _fleet_cli("report", str(out), "--json", timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
-    again = json.loads(r.stdout.strip().splitlines()[-3]) if r.stdout.strip().splitlines()[-3].startswith("{") \
-        else json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("{")))
+    again = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("{")))
     assert again["vehicles"] == m["vehicles"] and again["gamma_disagreement_p95_m"] == m["gamma_disagreement_p95_m"]
     r = _fleet_cli("plot", str(out), timeout=120)
     assert r.returncode == 0 and len(list(out.glob("*.png"))) == 6, r.stdout + r.stderr
 
-    # compare: the run against a copy of itself with one vehicle's log degraded
+    # a field run has no truth.csv: the report then stands on the nodes' own logs, and says so
+    field = tmp_path / "field"
+    field.mkdir()
+    for f in out.iterdir():
+        if f.name.startswith("node") and f.suffix == ".csv" or f.name == "fleet.toml":
+            (field / f.name).write_bytes(f.read_bytes())
+    r = _fleet_cli("report", str(field), "--json", timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    est = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("{")))
+    assert est["truth"] == "node estimates" and len(est["vehicles"]) == 5
+    assert max(v["mpf_error_p95_m"] for v in est["vehicles"].values()) < 3.0
+
+    # compare: the run against a copy of itself
     twin = tmp_path / "twin"
     twin.mkdir()
     for f in out.iterdir():
@@ -158,3 +169,39 @@ def test_ctrl_c_stops_every_process_and_frees_every_port(tmp_path):
             s.bind(("127.0.0.1", port))
     for k in range(1, 6):                                      # each node said goodbye properly
         assert "stopping: sent one zero setpoint" in (out / f"node{k}.log").read_text()
+
+
+def test_a_node_that_dies_fails_the_run_and_everything_is_stopped(tmp_path):
+    import signal
+    import time
+    fleet = _fleet(tmp_path)
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "run", str(fleet), "--out", str(out), "--speedup", "5",
+                          "--duration", "3000", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True)
+    try:
+        deadline = time.monotonic() + 60
+        victim = None
+        while time.monotonic() < deadline and victim is None:
+            for pid in os.listdir("/proc"):
+                if pid.isdigit():
+                    try:
+                        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+                    except OSError:
+                        continue
+                    if str(out).encode() in b" ".join(cmd) and b"mpf_outer.run" in cmd and b"3" in cmd:
+                        victim = int(pid)
+            time.sleep(0.5)
+        assert victim is not None
+        while time.monotonic() < deadline and not ((out / "node3.log").is_file()
+                                                   and "engaged: " in (out / "node3.log").read_text()):
+            time.sleep(0.5)
+        os.kill(victim, signal.SIGKILL)                         # node 3 crashes mid-run
+        output, _ = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 1, output
+    assert "PROBLEM: stopped early: node3 exited" in output and "PROBLEM: node 3 exited with -9" in output
+    assert _ours(str(tmp_path)) == []
