@@ -1,0 +1,120 @@
+"""The fault relay on 127.0.0.1: loss, delay with jitter, duplication,
+reordering and blackouts, each counted and seen at the far end."""
+
+import socket
+import threading
+import time
+
+import pytest
+
+from fleet.relay import FaultRelay, Faults
+from mpf_outer.errors import ConfigError
+
+
+class Pair:
+    """A server socket, a client socket, and the relay between them (running in its thread)."""
+
+    def __init__(self, up=Faults(), down=Faults()):
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.settimeout(0.5)
+        self.relay = FaultRelay(self.server.getsockname(), up=up, down=down).start()
+        self.client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.client.bind(("127.0.0.1", 0))
+
+    def send(self, n, spacing_s=0.002):
+        """Send n numbered datagrams while a thread reads (and stamps) what arrives at the server."""
+        self.got = []
+        self._quiet = threading.Event()
+
+        def reader():
+            self.server.settimeout(0.5)
+            while True:
+                try:
+                    data, _ = self.server.recvfrom(100)
+                except socket.timeout:
+                    if self._quiet.is_set():
+                        return
+                    continue
+                self.got.append((int.from_bytes(data, "big"), time.monotonic()))
+        th = threading.Thread(target=reader, daemon=True)
+        th.start()
+        t = {}
+        for k in range(n):
+            t[k] = time.monotonic()
+            self.client.sendto(k.to_bytes(4, "big"), ("127.0.0.1", self.relay.port))
+            time.sleep(spacing_s)
+        self._reader = th
+        return t
+
+    def receive(self, quiet_s=0.5):
+        self._quiet.set()
+        self._reader.join(timeout=10)
+        return self.got
+
+    def close(self):
+        self.relay.close()
+        self.server.close()
+        self.client.close()
+
+
+@pytest.fixture
+def pair_factory():
+    made = []
+
+    def make(**kw):
+        p = Pair(**kw)
+        made.append(p)
+        return p
+    yield make
+    for p in made:
+        p.close()
+
+
+def test_loss_drops_what_it_counts(pair_factory):
+    p = pair_factory(up=Faults(loss=0.3, seed=4))
+    p.send(1000)
+    got = p.receive()
+    st = p.relay.up.stats
+    assert st.received == 1000 and st.dropped + st.sent == 1000
+    assert len(got) == st.sent and 0.25 < st.dropped / 1000 < 0.35
+
+
+def test_delay_and_jitter(pair_factory):
+    p = pair_factory(up=Faults(delay_s=0.2, jitter_s=0.05))
+    sent = p.send(50, spacing_s=0.01)
+    got = p.receive(quiet_s=0.6)
+    delays = sorted(t - sent[k] for k, t in got)
+    assert len(got) == 50
+    assert 0.195 < delays[0] and delays[-1] < 0.27            # 200 ms + up to 50 ms (+ scheduling)
+
+
+def test_duplicates_and_reordering(pair_factory):
+    p = pair_factory(up=Faults(duplicate=0.2, reorder=0.2, reorder_s=0.05, seed=2))
+    p.send(300)
+    order = [k for k, _ in p.receive()]
+    st = p.relay.up.stats
+    assert len(order) == 300 + st.duplicated and st.duplicated > 30
+    inversions = sum(1 for a, b in zip(order, order[1:]) if b < a)
+    assert st.reordered > 30 and inversions > 20
+    assert sorted(set(order)) == list(range(300))
+
+
+def test_a_blackout_silences_then_the_link_comes_back_both_ways(pair_factory):
+    p = pair_factory(up=Faults(blackouts=((0.3, 0.8),)), down=Faults())
+    sent = p.send(100, spacing_s=0.01)                       # 0 .. 1 s after the relay started
+    got = {k for k, _ in p.receive()}
+    t0 = p.relay._t0
+    silent = {k for k, t in sent.items() if 0.3 <= t - t0 < 0.8}
+    assert got.isdisjoint(silent) and got == set(range(100)) - silent and p.relay.up.stats.blacked_out == len(silent)
+    # replies reach the client through the down direction
+    p.server.sendto(b"back", ("127.0.0.1", p.relay.upstream.getsockname()[1]))
+    p.client.settimeout(1.0)
+    assert p.client.recvfrom(10)[0] == b"back"
+
+
+@pytest.mark.parametrize("kw, match", [({"loss": 1.5}, "loss"), ({"delay_s": -1.0}, "delay_s"),
+                                       ({"blackouts": ((5.0, 1.0),)}, "blackouts")])
+def test_bad_faults_are_refused(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        Faults(**kw)
