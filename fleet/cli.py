@@ -237,6 +237,19 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_faults(args) -> int:
+    from . import faults
+
+    names = None if not args.rows else [n.strip() for n in args.rows.split(",")]
+    known = {r.name for r in faults.matrix()}
+    if names and not set(names) <= known:
+        raise MpfError(f"--rows: unknown {sorted(set(names) - known)}; known: {sorted(known)}")
+    results = faults.run_matrix(names, speedup=args.speedup, json_path=args.json, keep_dir=args.keep,
+                                progress=lambda s: print(s, file=sys.stderr, flush=True))
+    print(faults.table(results))
+    return 0 if all(r["pass"] for r in results) else 1
+
+
 def cmd_sitl(args) -> int:
     """The SITL vehicles and target of a fleet file, on UDP ports from --port (what `mpf-sitl` is for one)."""
     import signal
@@ -409,6 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("dirs", nargs="+", metavar="DIR")
     cp.add_argument("--out", metavar="PNG", help="overlay plot (default compare.png)")
     cp.set_defaults(func=cmd_compare)
+    fa = sub.add_parser("faults", help="the fault matrix over MAVLink loopback, judged against stated bounds")
+    fa.add_argument("--rows", help="comma-separated row names (default: all)")
+    fa.add_argument("--speedup", type=_positive_float, default=8.0)
+    fa.add_argument("--json", metavar="FILE")
+    fa.add_argument("--keep", metavar="DIR", help="keep each row's run directory under DIR")
+    fa.set_defaults(func=cmd_faults)
     st = sub.add_parser("sitl", help="the SITL vehicles and target of a fleet file, over MAVLink/UDP")
     st.add_argument("scenario")
     st.add_argument("--port", type=_port, default=5760, help="first vehicle's UDP port; the target after the last")

@@ -120,8 +120,54 @@ class Fleet:
                 fh.close()
 
 
-def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, progress: bool = True) -> dict:
-    """Run ``scn`` over MAVLink on 127.0.0.1 into ``out_dir``; returns the run record (``run.json``)."""
+LINK_FLAGS = {"vehicle": "--connect", "target": "--target-connect", "mesh": "--mesh"}
+
+
+def _scaled(f, speedup: float):
+    """Faults given in simulated seconds, as the relay (which runs on the wall clock) needs them."""
+    from dataclasses import replace
+    return replace(f, delay_s=f.delay_s / speedup, jitter_s=f.jitter_s / speedup, reorder_s=f.reorder_s / speedup,
+                   blackouts=tuple((a / speedup, b / speedup) for a, b in f.blackouts))
+
+
+def _fault_relays(scn, faults: dict, base: int, hub: int, speedup: float) -> tuple[dict, list]:
+    """Relays for the faulty links: ``{"target": Faults, "mesh:2": Faults, ...}`` (a kind alone: every node's).
+
+    Returns the extra command-line flags per vehicle id and the relays (started)."""
+    from .relay import FaultRelay
+
+    if not faults:
+        return {}, []
+    ports = {v.id: {"vehicle": base + k, "target": base + len(scn.vehicles), "mesh": hub}
+             for k, v in enumerate(scn.vehicles)}
+    flags, relays = {}, []
+    for key, f in faults.items():
+        kind, _, which = key.partition(":")
+        if kind not in LINK_FLAGS:
+            raise MpfError(f"faults: unknown link {key!r}; use vehicle, target or mesh, optionally ':ID'")
+        ids = [int(which)] if which else [v.id for v in scn.vehicles]
+        for vid in ids:
+            if vid not in ports:
+                raise MpfError(f"faults: {key!r}: no vehicle {vid}")
+            wall = _scaled(f, speedup)
+            down = _scaled(replace_seed(f, f.seed + 1000 + vid), speedup)
+            relay = FaultRelay(("127.0.0.1", ports[vid][kind]), up=wall, down=down).start()
+            relays.append((key, vid, relay))
+            flags.setdefault(vid, []).extend([LINK_FLAGS[kind], f"udpout:127.0.0.1:{relay.port}"])
+    return flags, relays
+
+
+def replace_seed(f, seed: int):
+    from dataclasses import replace
+    return replace(f, seed=seed)
+
+
+def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, progress: bool = True,
+                 faults: dict | None = None) -> dict:
+    """Run ``scn`` over MAVLink on 127.0.0.1 into ``out_dir``; returns the run record (``run.json``).
+
+    ``faults`` makes links lossy through :class:`fleet.relay.FaultRelay` s, in simulated seconds from the
+    mission's start: ``{"target": Faults(loss=0.3), "mesh:2": Faults(blackouts=((300, 360),))}``."""
     from tqdm import tqdm
 
     out = Path(out_dir)
@@ -131,6 +177,7 @@ def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, p
     fleet_file = out / "fleet.toml"
     fleet_file.write_text(tomli_w.dumps(resolved_fleet(scn, base, hub, duration_s)))
     fl = Fleet(out)
+    relays: list = []
     t_wall0 = time.monotonic()
     record = {"scenario": scn.name, "speedup": speedup, "duration_s": duration_s, "epoch_s": EPOCH_S,
               "vehicles": [v.id for v in scn.vehicles], "exit_codes": {}, "healthy": False, "problems": []}
@@ -140,16 +187,19 @@ def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, p
         # the nodes first (they wait for their autopilots), then the SITL: simulation time 0 is the
         # mission's start for target and vehicles alike, as in the in-process simulation; the run
         # ends when the launcher stops the nodes (SIGTERM: each sends one zero setpoint)
+        flags, relays = _fault_relays(scn, faults, base, hub, speedup)
         for v in scn.vehicles:
             fl.start(f"node{v.id}", ["-m", "mpf_outer.run", "run", "--fleet", str(fleet_file), "--vehicle", str(v.id),
                                      "--speedup", str(speedup), "--duration", str(duration_s + 60.0 * speedup),
-                                     "--log-dir", str(out)])
+                                     "--log-dir", str(out), *flags.get(v.id, [])])
         for v in scn.vehicles:
             fl.wait_for_line(f"node{v.id}", "mpf-outer: vehicle")
         fl.start("sitl", ["-m", "fleet.cli", "sitl", str(fleet_file), "--port", str(base), "--speedup", str(speedup),
                           "--duration", str(duration_s + 30.0 * speedup), "--out", f"127.0.0.1:{hub}",
                           "--log-dir", str(out)])
         fl.wait_for_line("sitl", "sysid", count=n + 1)
+        for _, _, relay in relays:           # fault windows count from the mission's start
+            relay.restart_clock()
         nodes = [f"node{v.id}" for v in scn.vehicles]
         tty = sys.stderr.isatty()
         bar = tqdm(total=int(duration_s), unit="sim s", disable=not (progress and tty), mininterval=0.5,
@@ -174,6 +224,10 @@ def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, p
     finally:
         fl.stop([nm for nm in fl.procs if nm.startswith("node")])   # first: their zero setpoints reach the SITL
         fl.stop()
+        for key, vid, relay in relays:
+            relay.close()
+            record.setdefault("relays", []).append({"link": key, "vehicle": vid, "up": vars(relay.up.stats),
+                                                    "down": vars(relay.down.stats)})
     record["wall_s"] = round(time.monotonic() - t_wall0, 1)
     record["exit_codes"] = {nm: p.returncode for nm, p in fl.procs.items()}
     for v in scn.vehicles:

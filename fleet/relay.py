@@ -145,6 +145,10 @@ class FaultRelay:
             except OSError:                  # the far end is gone: the datagram is lost, as on a radio
                 direction.stats.dropped += 1
 
+    def restart_clock(self) -> None:
+        """Blackout windows count from now."""
+        self._t0 = time.monotonic()
+
     def start(self) -> "FaultRelay":
         def loop():
             while not self._stop.is_set():
