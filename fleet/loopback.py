@@ -33,7 +33,8 @@ from .scenario import Scenario
 
 def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", outs: tuple = (),
                    key: bytes | None = None) -> list[Endpoint]:
-    """SITL vehicles (ports ``base_port + k``) and the target (``base_port + N``); 0 = any free port."""
+    """SITL vehicles (ports ``base_port + k``, also streaming to ``outs``) and the target (``base_port + N``,
+    answering only those who send to it); 0 = any free port."""
     if scn.target is None:
         raise ConfigError("target.type: 'external' has no model to run in the SITL")
     if scn.dim != 2:
@@ -52,7 +53,9 @@ def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", o
     tgt = TargetBroadcaster(scn.target_link.sysid, home, scn.target, period_s=f.period_s, pos_noise_m=f.pos_noise_m,
                             heading_noise_rad=math.radians(f.heading_noise_deg), dropout=f.loss,
                             rng=np.random.default_rng(scn.seed * 1000))
-    eps.append(Endpoint(tgt, tgt.sysid, 0 if base_port == 0 else base_port + len(scn.vehicles), bind, outs, key))
+    # the target streams only to those who ask it (each node's target link), not to --out: in the
+    # loopback fleet the target link is the target's one path, so silencing it silences the target
+    eps.append(Endpoint(tgt, tgt.sysid, 0 if base_port == 0 else base_port + len(scn.vehicles), bind, (), key))
     return eps
 
 
