@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mpf_outer.errors import MpfError
+
 from .metrics import common_period, gamma_spread
 from .relay import Faults
 
@@ -102,7 +104,11 @@ def run_row(row: Row, out_dir, speedup: float = 8.0, scenario: str = "paper-dob3
 
     scn = load_scenario(scenario).with_overrides(duration_s=DURATION_S)
     record = run_loopback(scn, out_dir, speedup=speedup, duration_s=DURATION_S, progress=False, faults=row.faults)
-    verdict = judge(load_run(out_dir), row)
+    try:
+        verdict = judge(load_run(out_dir), row)
+    except MpfError as exc:                  # a row whose run left no usable logs fails; the matrix goes on
+        verdict = {"row": row.name, "mpf_error_p95_m": math.nan, "gamma_disagreement_p95_m": math.nan,
+                   "mpf_error_max_during_fault_m": None, "recovery_s": None, "pass": False, "error": str(exc)}
     verdict["healthy_run"] = record["healthy"]
     verdict["pass"] = verdict["pass"] and record["healthy"]
     verdict["relays"] = record.get("relays", [])

@@ -60,6 +60,7 @@ STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1, M.MAV_DATA_STREAM_POSITIO
            (M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0, M.MAV_DATA_STREAM_EXTRA3))
 FOLLOW_TARGET_HOLD_S = 5.0      # FOLLOW_TARGET heard within this: the target's GLOBAL_POSITION_INT is ignored
 OTHERS_FRESH_S = 2.0            # another vehicle's position older than this does not count for separation
+ORIGIN_RETRY_S = 5.0            # no EKF origin yet: ask again this often
 DEADLOCK_S = 10.0               # stopped for separation this long: the higher system id turns away
 
 
@@ -211,6 +212,7 @@ class NodeCore:
         self._fleet_clock = StampMapper()   # own vehicle's SYSTEM_TIME (Unix, fleet time) -> our clock
         self._follow_target_t = -math.inf
         self._waiting_since = None
+        self._origin_asked = 0.0
         self._missing_said = None
         self.target_lost = False
         self._target_why = None
@@ -441,6 +443,10 @@ class NodeCore:
                 ("position", fresh), ("EKF origin", self.has_origin),
                 ("SYSTEM_TIME", not c.neighbours or self.fleet_offset_s is not None),
                 ("target", self._target_valid(t)[0] is not None)) if not ok]
+            if not self.has_origin and not self._busy() and t - self._origin_asked > ORIGIN_RETRY_S:
+                # the origin is sent once, on request: a lost reply (or a lost request) is asked again
+                self._origin_asked = t
+                self._enqueue(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
             if not missing:
                 self._set_state("wait_guided", "position, EKF origin, time and target valid")
             elif self._waiting_since is None:
