@@ -116,11 +116,11 @@ def _finish(out, record, args) -> int:
     problems = list(record.get("problems", []))
     try:
         result = load_run(out)
+        metrics = compute_metrics(result)
     except MpfError as exc:
         problems.append(f"no metrics: {exc}")
         result = None
     if result is not None:
-        metrics = compute_metrics(result)
         metrics["run"] = {k: record.get(k) for k in ("speedup", "wall_s", "healthy", "problems", "exit_codes")}
         metrics["truth"] = result.counters.get("truth", "sitl")
         if metrics["setpoints_nan"] or metrics["setpoints_out_of_limits"]:

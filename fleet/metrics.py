@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+from mpf_outer.errors import MpfError
+
 from .sim import SimResult
 
 
@@ -49,6 +51,9 @@ def compute_metrics(result: SimResult) -> dict:
     sc = result.scenario
     tr = result.trace
     win = tr.t >= sc.transient_s
+    if not win.any():
+        raise MpfError(f"no data after the transient (t >= {sc.transient_s:.0f} s): the run ended at "
+                       f"t = {tr.t[-1] if len(tr.t) else 0.0:.0f} s")
     window_s = max(float(tr.t[win][-1] - tr.t[win][0]) if win.any() else 0.0, 1e-9)
     vehicles = {}
     for i, vid in enumerate(result.vehicle_ids):
