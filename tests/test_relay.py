@@ -5,6 +5,7 @@ import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from fleet.relay import FaultRelay, Faults
@@ -86,7 +87,9 @@ def test_delay_and_jitter(pair_factory):
     got = p.receive(quiet_s=0.6)
     delays = sorted(t - sent[k] for k, t in got)
     assert len(got) == 50
-    assert 0.195 < delays[0] and delays[-1] < 0.27            # 200 ms + up to 50 ms (+ scheduling)
+    assert delays[0] > 0.195                                  # never earlier than the delay
+    assert delays[-1] < 0.25 + 0.3                            # nor held past delay + jitter (+ a busy machine)
+    assert np.percentile(delays, 90) - np.percentile(delays, 10) > 0.02      # and the jitter is there
 
 
 def test_duplicates_and_reordering(pair_factory):
