@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from mpf_outer.errors import MpfError
+from sitl.cli import _hostport, _port  # the SITL's own argument checks, one copy
 
 
 def _gain_report(sc, metrics: dict, result) -> list[str]:
@@ -341,19 +342,6 @@ def cmd_hub(args) -> int:
         hub.close()
     print(f"hub: {hub.datagrams} datagrams from {len(hub.peers)} peers", flush=True)
     return 0
-
-
-def _hostport(text: str):
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
-    return host, int(port)
-
-
-def _port(text: str) -> int:
-    if not text.isdigit() or not 0 <= int(text) < 65536:
-        raise argparse.ArgumentTypeError(f"expected a UDP port 0..65535, got {text!r}")
-    return int(text)
 
 
 def _positive_float(text: str) -> float:

@@ -1,36 +1,12 @@
-"""Processes and ports for loopback tests: free UDP ports on 127.0.0.1, and a
+"""Processes for loopback tests (free ports: fleet.launch.free_udp_block): a
 group of child processes that is always stopped (terminate, then kill) and
 whose pipes are always closed, however the test ends."""
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import time
-
-
-def free_udp_block(n: int, attempts: int = 100) -> int:
-    """The first of ``n`` consecutive UDP ports on 127.0.0.1 that are free right now."""
-    for _ in range(attempts):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + n >= 65536:
-            continue
-        held = []
-        try:
-            for p in range(base, base + n):
-                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                held.append(t)
-                t.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for t in held:
-                t.close()
-    raise RuntimeError(f"no block of {n} free UDP ports")
 
 
 class Procs:

@@ -15,7 +15,9 @@ import textwrap
 
 import numpy as np
 
-from .procs import Procs, free_udp_block
+from fleet.launch import free_udp_block
+
+from .procs import Procs
 
 SPEEDUP, DURATION = 10.0, 400.0
 
