@@ -108,8 +108,13 @@ def test_a_blackout_silences_then_the_link_comes_back_both_ways(pair_factory):
     sent = p.send(100, spacing_s=0.01)                       # 0 .. 1 s after the relay started
     got = {k for k, _ in p.receive()}
     t0 = p.relay._t0
-    silent = {k for k, t in sent.items() if 0.3 <= t - t0 < 0.8}
-    assert got.isdisjoint(silent) and got == set(range(100)) - silent and p.relay.up.stats.blacked_out == len(silent)
+    # The relay judges by the time it reads a datagram, a little after it was sent: a datagram sent
+    # just before an edge may fall on either side of it, so only those clear of the edges are asserted.
+    edge_s = 0.05
+    silent = {k for k, t in sent.items() if 0.3 <= t - t0 < 0.8 - edge_s}
+    heard = {k for k, t in sent.items() if t - t0 < 0.3 - edge_s or t - t0 >= 0.8}
+    assert got.isdisjoint(silent) and heard <= got
+    assert p.relay.up.stats.blacked_out == 100 - len(got) and len(silent) <= 100 - len(got) < len(silent) + 10
     # replies reach the client through the down direction
     p.server.sendto(b"back", ("127.0.0.1", p.relay.upstream.getsockname()[1]))
     p.client.settimeout(1.0)
