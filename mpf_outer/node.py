@@ -50,6 +50,7 @@ from . import mavlink_adapter as ma
 from .controller import CmpfController, TargetInput
 from .errors import ConfigError
 from .estimator import TargetEstimator
+from .latency import PosePredictor, TimeSync
 from .profiles import PROFILES, Profile, clamp_heading, profile_from_heartbeat, profile_named
 
 STATE_CODES = {"wait_heartbeat": 0, "wait_position": 1, "wait_guided": 2, "engaged": 3, "unsupported": 4}
@@ -110,6 +111,7 @@ class NodeConfig:
     slow_separation_m: float = 0.0         # ...closer than this: slow down in proportion (0: 2 x min)
     setpoint_check_s: float = 5.0          # window of the achieved-vs-commanded check
     pre_stream_s: float = 1.0              # PX4: setpoints streamed before asking for OFFBOARD
+    latency_compensation: bool = True      # TIMESYNC the autopilot link and predict the pose over it
 
     def __post_init__(self):
         for name in ("vehicle_sysid", "target_sysid"):
@@ -190,7 +192,7 @@ class NodeCore:
         self.vehicle_mode = None
         self.vehicle_armed = False
         self.has_origin = False
-        self.pose = None                    # (t_rx, pos_ned, yaw) of the latest own pose
+        self.pose = None                    # (t_sample, pos_ned, yaw, vel_ned, yaw rate) of the latest own pose
         self.heading_unwrapped_rad = None   # ATTITUDE yaw, unwrapped (for logs)
         self._yaw = None
         self._pose_new = False
@@ -228,6 +230,9 @@ class NodeCore:
         self._check_reported = False
         self.last_setpoint = None
         self.applied = (0.0, 0.0)           # the speed and yaw rate last sent
+        self.timesync = TimeSync()          # the autopilot link's round trip and clock offset
+        self.predictor = PosePredictor(max_horizon_s=c.telemetry_timeout_s)
+        self.predicted = None               # (t_law, pos, yaw) the last step ran on
 
     @property
     def next_due(self) -> float:
@@ -323,6 +328,9 @@ class NodeCore:
                 self._set_state("wait_position", f"autopilot heard ({self.profile.name})")
         elif kind == "GPS_GLOBAL_ORIGIN":
             self.has_origin = True
+        elif kind == "TIMESYNC":
+            if msg.tc1 != 0 and not self.timesync.reply(msg.tc1, msg.ts1, t):
+                self.stats.ignored += 1                      # an answer to someone else's request
         elif kind == "SYSTEM_TIME":
             if msg.time_unix_usec > 0:
                 self._fleet_clock(msg.time_unix_usec * 1e-6, t)
@@ -342,11 +350,13 @@ class NodeCore:
             if fix is None:
                 self.stats.invalid_telemetry += 1
             elif self._yaw is not None:
-                # the pose's own sample time on our clock (least-delay mapping of time_boot_ms): the
-                # law then pairs it with the target predicted to the same instant, and a pose that
-                # waited in a queue adds a delay, not noise
-                t_pose = min(self._vehicle_clock(fix.t_s, t), t)
-                self.pose = (t_pose, fix.pos_ned_m[:2], self._yaw)
+                # the pose's own sample time on our clock: through the TIMESYNC offset when the
+                # autopilot answers it, else by the least-delay mapping of time_boot_ms (which takes
+                # the link's fastest delay for part of the offset)
+                t_mapped = self._vehicle_clock(fix.t_s, t)
+                offset = self.timesync.offset_s if self.config.latency_compensation else None
+                t_pose = min(t_mapped if offset is None else fix.t_s + offset, t)
+                self.pose = (t_pose, fix.pos_ned_m[:2], self._yaw, fix.vel_ned_ms[:2], self._achieved[1])
                 self._pose_new = True
                 self._achieved = (math.hypot(fix.vel_ned_ms[0], fix.vel_ned_ms[1]), self._achieved[1])
                 self.stats.poses += 1
@@ -437,6 +447,10 @@ class NodeCore:
         if not self._streams_requested:
             self._request_streams()
         self._pump_commands(t)
+        if c.latency_compensation:
+            ts = self.timesync.request(t)
+            if ts is not None:
+                self._out.append(ts)
         fresh = self.pose is not None and t - self.pose[0] <= c.telemetry_timeout_s
         if self.state == "wait_position":
             missing = [what for what, ok in (
@@ -560,11 +574,23 @@ class NodeCore:
             return None
         return TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
 
+    @property
+    def link_delay_s(self) -> float:
+        """The one-way delay a setpoint sent now takes to act (half the median round trip; 0 unmeasured)."""
+        rtt = self.timesync.rtt_s if self.config.latency_compensation else None
+        return 0.0 if rtt is None else 0.5 * rtt
+
     def _control(self, t: float, new_pose: bool = True) -> None:
-        t_pose, pos, yaw = self.pose
-        # the law runs at the pose's sample time; a step on the timer (no new pose) at the present
-        t_law = max(t_pose if new_pose else t, self._t_law + 1e-6)
+        t_pose, pos_meas, yaw_meas, vel, rate_meas = self.pose
+        # The law runs at the instant this step's setpoint will act on the vehicle (now plus the
+        # link's one-way delay), on the pose dead-reckoned from its sample time to that instant
+        # with the yaw rates already in flight (see mpf_outer.latency).
+        d_down = self.link_delay_s
+        t_act, pos, yaw = self.predictor.predict(t_pose, pos_meas, yaw_meas, vel, rate_meas, t + d_down, d_down)
+        t_law = max(t_act, self._t_law + 1e-6)
         self._t_law = t_law
+        pos = np.array(pos)
+        self.predicted = (t_law, pos, yaw)
         target = self._target_input(t_law)
         cy, sy = math.cos(yaw), math.sin(yaw)
         sp = self.controller.step(t_law, pos, np.array([[cy, -sy], [sy, cy]]), target)
@@ -572,7 +598,7 @@ class NodeCore:
         if sp.e_body_m:
             self.errors.append((t, math.hypot(*sp.e_body_m)))
         speed, rate = sp.speed_ms, sp.yaw_rate_rads
-        factor, rate = self._separation_step(t, pos, yaw, rate)
+        factor, rate = self._separation_step(t, pos_meas, yaw_meas, rate)
         if factor < 1.0:
             self.stats.separation_steps += 1
             speed = speed * factor
@@ -592,6 +618,7 @@ class NodeCore:
         self._out.append(msg)
         self.stats.setpoints_sent += 1
         self.applied = (speed, rate)
+        self.predictor.sent(t, rate)
         return True
 
     # -- failsafes and reports ---------------------------------------------------

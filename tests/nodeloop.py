@@ -8,8 +8,11 @@ different moments on different computers would.
 
 from __future__ import annotations
 
+import heapq
 import math
+import random
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from mpf_outer.config import ControllerConfig
@@ -80,6 +83,46 @@ class Loop:
 
     def setpoints_since(self, t0):
         return self.sent("SET_POSITION_TARGET_LOCAL_NED", t0)
+
+
+class DelayedLoop(Loop):
+    """A :class:`Loop` whose autopilot link delays every message both ways by ``delay_s + U(0, jitter_s)``
+    (a radio link to a node on a ground computer); the target's fixes arrive at once."""
+
+    def __init__(self, delay_s, jitter_s=0.0, seed=1, **kw):
+        super().__init__(**kw)
+        self.delay_s, self.jitter_s, self._rng = delay_s, jitter_s, random.Random(seed)
+        self._queue, self._n = [], 0
+
+    def _later(self, dest, m):
+        self._n += 1
+        heapq.heappush(self._queue, (self.t + self.delay_s + self._rng.uniform(0.0, self.jitter_s), self._n, dest, m))
+
+    def run(self, seconds, dt=0.02):
+        for _ in range(int(round(seconds / dt))):
+            self.t += dt
+            self.vehicle.advance(self.t)
+            self.target.advance(self.t)
+            for m in self.w_vehicle(self.vehicle.pop_outgoing()):
+                self._later(self.node, m)
+            for m in self.w_target(self.target.pop_outgoing()):
+                self.node.handle(m, self.t)
+            while self._queue and self._queue[0][0] <= self.t:
+                _, _, dest, m = heapq.heappop(self._queue)
+                dest.handle(m, self.t)
+            self.node.poll(self.t)
+            for m in self.w_node(self.node.pop_outgoing()):
+                self.to_vehicle.append((self.t, m))
+                self._later(self.vehicle, m)
+
+    def true_mpf_error_m(self) -> float:
+        """||e|| of the vehicle's true pose against the true target, at the node's path variable."""
+        from mpf_outer import law
+        from mpf_outer.geometry import rotation
+        st, tg, ctrl = self.vehicle.state, self.target.truth, self.node.controller
+        p_d = law.desired_position(np.asarray(tg.pos_ned_m), rotation(tg.yaw_rad, 2), ctrl.path.position(ctrl.gamma))
+        e = law.mpf_error(st.pos_ned_m, st.R, np.array(ctrl.config.epsilon_m), p_d)
+        return float(np.hypot(*e))
 
 
 class FleetLoop:
