@@ -62,6 +62,7 @@ STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1, M.MAV_DATA_STREAM_POSITIO
 FOLLOW_TARGET_HOLD_S = 5.0      # FOLLOW_TARGET heard within this: the target's GLOBAL_POSITION_INT is ignored
 OTHERS_FRESH_S = 2.0            # another vehicle's position older than this does not count for separation
 ORIGIN_RETRY_S = 5.0            # no EKF origin yet: ask again this often
+REBOOT_BACKSTEP_S = 1.0         # the autopilot's time_boot_ms going back this far: it restarted
 DEADLOCK_S = 10.0               # stopped for separation this long: the higher system id turns away
 
 
@@ -167,6 +168,7 @@ class NodeStats:
     engagements: int = 0
     separation_steps: int = 0              # control steps slowed or stopped for separation
     ignored_setpoint_reports: int = 0
+    autopilot_restarts: int = 0            # its time_boot_ms went back
 
 
 @dataclass
@@ -233,6 +235,7 @@ class NodeCore:
         self.timesync = TimeSync()          # the autopilot link's round trip and clock offset
         self.predictor = PosePredictor(max_horizon_s=c.telemetry_timeout_s)
         self.predicted = None               # (t_law, pos, yaw) the last step ran on
+        self._boot_s = None                 # the autopilot's latest time_boot_ms, in s (a reboot sends it back)
 
     @property
     def next_due(self) -> float:
@@ -349,7 +352,11 @@ class NodeCore:
             fix = ma.pose_from_global_position_int(msg, self.config.origin)
             if fix is None:
                 self.stats.invalid_telemetry += 1
-            elif self._yaw is not None:
+                return
+            if self._boot_s is not None and fix.t_s < self._boot_s - REBOOT_BACKSTEP_S:
+                self._autopilot_restarted()
+            self._boot_s = fix.t_s
+            if self._yaw is not None:
                 # the pose's own sample time on our clock: through the TIMESYNC offset when the
                 # autopilot answers it, else by the least-delay mapping of time_boot_ms (which takes
                 # the link's fastest delay for part of the offset)
@@ -433,6 +440,24 @@ class NodeCore:
             self.stats.neighbour_rejected += 1
         else:
             self.stats.neighbour_messages += 1
+
+    def _autopilot_restarted(self) -> None:
+        """Its clock went back: it booted again, with its default streams, no EKF origin yet, and
+        (ArduPilot, PX4) disarmed in its start-up mode. Start over from the position wait; with
+        ``auto_engage`` the node engages again by itself, otherwise the operator does."""
+        self.stats.autopilot_restarts += 1
+        if self.state == "engaged":
+            self.controller.reset()
+        self.state = "wait_position"
+        self._say("mpf: wait_position: autopilot restarted; asking for its streams again", M.MAV_SEVERITY_WARNING)
+        self._streams_requested = False
+        self.has_origin = False
+        self._vehicle_clock = StampMapper()
+        self.timesync = TimeSync()
+        self.predictor.clear()
+        self.pose = None
+        self._pose_new = False
+        self._waiting_since = self._missing_said = None
 
     # -- time -------------------------------------------------------------------
     def poll(self, t: float) -> None:

@@ -162,6 +162,32 @@ class RoverVehicle:
         self._geo = LocalGeodetic(self.home)
         self.failsafe = False
         self._gcs_seen_t = None
+        self._boot_t = 0.0                  # simulation time the autopilot (last) booted
+        self.reboots = 0
+
+    @property
+    def boot_s(self) -> float:
+        """Time since boot: ``time_boot_ms`` and TIMESYNC run on it (and restart with a reboot)."""
+        return self.t - self._boot_t
+
+    @property
+    def rebooting(self) -> bool:
+        return self.t < self._boot_t
+
+    def reboot(self, down_s: float = 3.0) -> None:
+        """The autopilot restarts now, ``down_s`` silent (outputs off, the hull coasts), then boots as at
+        power-on: HOLD, disarmed, default streams, the EKF origin again after ``SIM_GPS_DELAY``, its boot
+        clock from zero. The boat stays where the sea has put it."""
+        self.reboots += 1
+        self._boot_t = self.t + down_s
+        self.mode, self.armed, self.failsafe = HOLD, False, False
+        self.guided = _Guided()
+        self.hold_ned_m = tuple(self.state.pos_ned_m.tolist())
+        self.intervals = dict(DEFAULT_INTERVALS)
+        self._next_due = {mid: self._boot_t for mid in self.intervals}
+        self._origin_announced = False
+        self._gcs_seen_t = None
+        self._out.clear()
 
     # -- identity ------------------------------------------------------------
     @property
@@ -170,7 +196,7 @@ class RoverVehicle:
 
     @property
     def has_origin(self) -> bool:
-        return self.t >= self.params["SIM_GPS_DELAY"]
+        return self.boot_s >= self.params["SIM_GPS_DELAY"]
 
     def base_mode(self) -> int:
         b = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -207,13 +233,15 @@ class RoverVehicle:
             h = min(PHYSICS_STEP_S, t - self.t, max(next_due - self.t, 1e-3))
             self._check_guided_timeout()
             self._check_gcs_failsafe()
-            speed, rate = self._actuator_command()
+            speed, rate = (0.0, 0.0) if self.rebooting else self._actuator_command()
             self._cmd = (speed, rate)
             cur = self.current.velocity_ned(self.t, self.state.pos_ned_m)
             self.state = vm.step(self.state, self.vehicle, speed, rate, h, current_ned_ms=cur)
             self.t += h
             if self.log is not None:
                 self.log.append((self.t, self.state.speed_ms, float(self.state.rates_rads[0]), speed, rate))
+            if self.rebooting:
+                continue
             if self.has_origin and not self._origin_announced:
                 self._origin_announced = True
                 self._send(self._gps_global_origin())
@@ -290,6 +318,8 @@ class RoverVehicle:
     # -- input ---------------------------------------------------------------
     def handle(self, msg, t: float) -> None:
         """One decoded message from a peer, at simulation time ``t``."""
+        if self.rebooting:
+            return
         target = getattr(msg, "target_system", None)
         if target not in (None, 0, self.sysid):
             self.counters.wrong_target += 1
@@ -557,7 +587,7 @@ class RoverVehicle:
 
     def _on_timesync(self, msg, t):
         if msg.tc1 == 0:
-            self._send(M.MAVLink_timesync_message(int(t * 1e9), msg.ts1))
+            self._send(M.MAVLink_timesync_message(int(round(self.boot_s * 1e9)), msg.ts1))
 
     # -- telemetry ---------------------------------------------------------------
     def _telemetry(self) -> None:
@@ -587,7 +617,7 @@ class RoverVehicle:
         return float(v[0]), float(v[1])
 
     def _message(self, mid: int):
-        t_ms = int(self.t * 1000) & 0xFFFFFFFF
+        t_ms = int(self.boot_s * 1000) & 0xFFFFFFFF
         s = self.state
         yaw = wrap_pi(s.yaw_rad)
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:

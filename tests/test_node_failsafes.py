@@ -9,6 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from mpf_outer.estimator import TargetEstimator
 from mpf_outer.node import NodeConfig
+from sitl.rover import GUIDED
 from sitl.target import StraightTarget
 from sitl.target_link import TargetBroadcaster
 
@@ -424,3 +425,25 @@ def test_the_shell_reads_the_target_bus():
         assert lp.node.stats.target_fixes == 1            # one receive time: the later two are stale
     finally:
         link.close()
+
+
+def test_an_autopilot_that_reboots_mid_run_is_engaged_again_with_its_streams_asked_for_again():
+    lp = Loop(auto_engage=True)
+    lp.run(120.0)
+    assert lp.node.state == "engaged" and lp.node.stats.engagements == 1
+    t_reboot = lp.t
+    applied = lp.vehicle.counters.setpoints_applied
+    lp.vehicle.reboot(down_s=3.0)
+    lp.run(2.5)
+    assert lp.vehicle.counters.setpoints_applied == applied and lp.vehicle.pop_outgoing() == []   # booting
+    lp.run(1.0)
+    assert lp.node.state != "engaged"
+    lp.run(60.0)
+    node = lp.node
+    assert node.stats.autopilot_restarts == 1 and any("autopilot restarted" in s for s in node.log)
+    assert node.state == "engaged" and node.stats.engagements == 2 and lp.vehicle.mode == GUIDED and lp.vehicle.armed
+    asked = [m.param1 for _, m in lp.sent("COMMAND_LONG", since=t_reboot + 3.0)
+             if m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in asked                     # its default streams are slower
+    assert lp.vehicle.intervals[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] == pytest.approx(0.1)
+    assert math.hypot(*node.last_setpoint.e_body_m) < 1.0

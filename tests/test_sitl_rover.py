@@ -409,3 +409,24 @@ def test_gcs_failsafe_holds_and_reports_critical():
     v.handle(hb, v.t)
     assert not v.failsafe and "GCS Failsafe Cleared" in [m.text for m in v.pop_outgoing()
                                                            if m.get_type() == "STATUSTEXT"]
+
+
+def test_a_reboot_is_silent_then_boots_as_at_power_on_where_the_boat_is():
+    v = vehicle()
+    v.advance(10.0)
+    v.set_mode(GUIDED)
+    v.armed = True
+    v.intervals[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = 0.1
+    pos = v.state.pos_ned_m.copy()
+    v.reboot(down_s=3.0)
+    v.pop_outgoing()
+    v.advance(12.9)
+    v.handle(GCS(M.MAVLink_timesync_message(0, 1)), 12.9)
+    assert v.pop_outgoing() == []                                         # booting: deaf and mute
+    v.advance(14.0)
+    out = v.pop_outgoing()
+    gpi = [m for m in out if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert gpi and gpi[-1].time_boot_ms < 1200                            # its clock starts again
+    assert v.mode != GUIDED and not v.armed and v.reboots == 1
+    assert v.intervals[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] != 0.1      # the default streams
+    assert np.allclose(v.state.pos_ned_m, pos, atol=0.5)
