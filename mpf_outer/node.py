@@ -10,7 +10,10 @@ One node drives one vehicle. It
    position and the EKF origin (GPS_GLOBAL_ORIGIN: ArduPilot drops guided
    setpoints without one);
 2. waits for an operator to select the profile's guided mode (the default), or
-   with ``auto_engage`` sets it and arms itself, checking every COMMAND_ACK;
+   with ``auto_engage`` sets it and arms itself, checking every COMMAND_ACK
+   (once: after an operator takes the vehicle to another mode the node waits
+   for the operator to hand it back, and engages by itself again only after
+   the autopilot restarts);
 3. while the vehicle reports that mode (and armed) runs the controller on each
    new pose, at most at the control rate and at least at it while poses come
    more slowly, and streams the setpoints; when the mode changes it stops
@@ -236,6 +239,7 @@ class NodeCore:
         self.predictor = PosePredictor(max_horizon_s=c.telemetry_timeout_s)
         self.predicted = None               # (t_law, pos, yaw) the last step ran on
         self._boot_s = None                 # the autopilot's latest time_boot_ms, in s (a reboot sends it back)
+        self._may_engage = c.auto_engage    # auto_engage engages once: an operator who takes the vehicle keeps it
 
     @property
     def next_due(self) -> float:
@@ -446,6 +450,7 @@ class NodeCore:
         (ArduPilot, PX4) disarmed in its start-up mode. Start over from the position wait; with
         ``auto_engage`` the node engages again by itself, otherwise the operator does."""
         self.stats.autopilot_restarts += 1
+        self._may_engage = self.config.auto_engage
         if self.state == "engaged":
             self.controller.reset()
         self.state = "wait_position"
@@ -501,6 +506,9 @@ class NodeCore:
                 self._set_state("wait_guided", f"vehicle left {prof.guided_name} (mode {self.vehicle_mode}); "
                                 f"setpoints stopped")
                 self.controller.reset()
+                if self._may_engage:
+                    self._may_engage = False
+                    self._say(f"mpf: the operator has the vehicle; select {prof.guided_name} to hand it back")
             self._engage_step(t, fresh)
             return
         if not fresh:
@@ -559,7 +567,7 @@ class NodeCore:
                 self._send(t, 0.0, 0.0, heading=self.pose[2])
         else:
             self._pre_stream_t = None
-        if not c.auto_engage or self._busy() or not fresh:
+        if not self._may_engage or self._busy() or not fresh:
             return
         if not prof.is_guided(self.vehicle_mode):
             if prof.stream_before_mode and (self._pre_stream_t is None or t - self._pre_stream_t < c.pre_stream_s):

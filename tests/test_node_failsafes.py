@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from mpf_outer.estimator import TargetEstimator
 from mpf_outer.node import NodeConfig
-from sitl.rover import GUIDED
+from sitl.rover import GUIDED, HOLD
 from sitl.target import StraightTarget
 from sitl.target_link import TargetBroadcaster
 
@@ -447,3 +447,21 @@ def test_an_autopilot_that_reboots_mid_run_is_engaged_again_with_its_streams_ask
     assert M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in asked                     # its default streams are slower
     assert lp.vehicle.intervals[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] == pytest.approx(0.1)
     assert math.hypot(*node.last_setpoint.e_body_m) < 1.0
+
+
+def test_an_operator_who_takes_the_vehicle_keeps_it_until_handing_it_back_even_with_auto_engage():
+    lp = Loop(auto_engage=True)
+    lp.run(100.0)
+    assert lp.node.state == "engaged"
+    t_hold = lp.t
+    lp.vehicle.set_mode(HOLD)                       # from the RC transmitter or the ground station
+    lp.run(30.0)
+    assert lp.node.state == "wait_guided" and lp.vehicle.mode == HOLD
+    assert not [m for _, m in lp.sent("COMMAND_LONG", since=t_hold) if m.command == M.MAV_CMD_DO_SET_MODE]
+    assert not lp.sent("SET_POSITION_TARGET_LOCAL_NED", since=t_hold + 0.1)   # stopped within one period
+    assert any("operator has the vehicle" in s for s in lp.node.log)
+    t_back = lp.t
+    lp.vehicle.set_mode(GUIDED)
+    lp.run(1.0)
+    assert lp.node.state == "engaged" and lp.node.stats.engagements == 2
+    assert lp.sent("SET_POSITION_TARGET_LOCAL_NED", since=t_back + 0.2)
