@@ -273,8 +273,24 @@ def cmd_sitl(args) -> int:
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
     truth = TruthLog(os.path.join(args.log_dir, "truth.csv"), eps) if args.log_dir else None
+    from sitl.events import EventSchedule, parse_event
     try:
-        server.run(duration_s=args.duration, on_tick=truth)
+        events = EventSchedule([parse_event(e) for e in args.event], {ep.sysid: ep.entity for ep in eps})
+    except MpfError:
+        server.close()
+        raise
+    for e in events.pending:
+        print(f"event {e} scheduled", flush=True)
+
+    def on_tick(t_sim):
+        n = len(events.applied)
+        events(t_sim)
+        for _, e in events.applied[n:]:
+            print(f"t={t_sim:8.1f} s  event {e}", flush=True)
+        if truth is not None:
+            truth(t_sim)
+    try:
+        server.run(duration_s=args.duration, on_tick=on_tick)
     finally:
         server.close()
         if truth is not None:
@@ -426,6 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also stream every vehicle's and the target's messages to HOST:PORT (e.g. a hub)")
     st.add_argument("--key", metavar="PASSPHRASE", help="MAVLink 2 signing passphrase")
     st.add_argument("--log-dir", metavar="DIR", help="write DIR/truth.csv: the vehicles' and target's true states")
+    st.add_argument("--event", action="append", default=[], metavar="KIND:ID[:ARG]@T",
+                    help="a scheduled fault (repeatable): reboot:ID@T, mode:ID:HOLD@T, outlier:ID:DN,DE@T")
     st.set_defaults(func=cmd_sitl)
     hb = sub.add_parser("hub", help="a MAVLink UDP hub: every datagram to every other peer")
     hb.add_argument("--port", type=_port, default=14600)

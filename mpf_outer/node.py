@@ -65,6 +65,7 @@ STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1, M.MAV_DATA_STREAM_POSITIO
 FOLLOW_TARGET_HOLD_S = 5.0      # FOLLOW_TARGET heard within this: the target's GLOBAL_POSITION_INT is ignored
 OTHERS_FRESH_S = 2.0            # another vehicle's position older than this does not count for separation
 ORIGIN_RETRY_S = 5.0            # no EKF origin yet: ask again this often
+NEIGHBOUR_GRACE_PERIODS = 3.0   # waiting for a position: listen this many neighbour periods for the fleet
 REBOOT_BACKSTEP_S = 1.0         # the autopilot's time_boot_ms going back this far: it restarted
 DEADLOCK_S = 10.0               # stopped for separation this long: the higher system id turns away
 
@@ -240,6 +241,7 @@ class NodeCore:
         self.predicted = None               # (t_law, pos, yaw) the last step ran on
         self._boot_s = None                 # the autopilot's latest time_boot_ms, in s (a reboot sends it back)
         self._may_engage = c.auto_engage    # auto_engage engages once: an operator who takes the vehicle keeps it
+        self._wait_pos_t = None             # when the position wait began
 
     @property
     def next_due(self) -> float:
@@ -463,6 +465,7 @@ class NodeCore:
         self.pose = None
         self._pose_new = False
         self._waiting_since = self._missing_said = None
+        self._wait_pos_t = None
 
     # -- time -------------------------------------------------------------------
     def poll(self, t: float) -> None:
@@ -483,7 +486,15 @@ class NodeCore:
                 self._out.append(ts)
         fresh = self.pose is not None and t - self.pose[0] <= c.telemetry_timeout_s
         if self.state == "wait_position":
+            if self._wait_pos_t is None:
+                self._wait_pos_t = t
+            # a node that (re)starts into a running fleet listens for its neighbours' path variable
+            # a few periods first, so that it joins the formation where it is (a whole fleet starting
+            # together hears nobody, since nodes speak once engaged, and goes ahead after the grace)
+            heard = bool(self.controller.neighbours.estimates(t)) or \
+                t - self._wait_pos_t >= NEIGHBOUR_GRACE_PERIODS * c.neighbour_period_s
             missing = [what for what, ok in (
+                ("neighbours", not c.neighbours or heard),
                 ("position", fresh), ("EKF origin", self.has_origin),
                 ("SYSTEM_TIME", not c.neighbours or self.fleet_offset_s is not None),
                 ("target", self._target_valid(t)[0] is not None)) if not ok]

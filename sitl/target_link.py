@@ -44,6 +44,11 @@ class TargetBroadcaster:
         self.fixes_sent = 0
         self.fixes_dropped = 0
         self._geo = LocalGeodetic(self.origin)
+        self._displace = None
+
+    def displace_next_fix(self, north_m: float, east_m: float) -> None:
+        """The next fix sent is off by this much (an outlier); the truth is not."""
+        self._displace = (float(north_m), float(east_m))
 
     def pop_outgoing(self) -> list:
         out, self._out = self._out, []
@@ -81,6 +86,9 @@ class TargetBroadcaster:
         self.fixes_sent += 1
         tr = self.truth
         n, e = tr.pos_ned_m
+        if self._displace is not None:                 # a GNSS glitch (fault injection): this fix only
+            n, e = n + self._displace[0], e + self._displace[1]
+            self._displace = None
         if self.pos_noise_m > 0.0:
             dn, de = self.rng.normal(0.0, self.pos_noise_m, 2)
             n, e = n + dn, e + de
