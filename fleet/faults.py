@@ -47,25 +47,39 @@ class Row:
     name: str
     faults: dict = field(default_factory=dict)
     window: tuple | None = None         # (t0, t1) of a fault with an end; None: the fault lasts the whole run
+    events: tuple = ()                  # SITL events (sitl.events syntax): reboot, operator mode, outlier
+    node_restarts: tuple = ()           # (vehicle id, t_kill, t_start): the node dies and a fresh one starts
+    patch: dict = field(default_factory=dict)     # fleet-file tables laid over the scenario (e.g. the current)
+
+
+def _current(speed_ms: float) -> dict:
+    return {"environment": {"current": {"type": "constant", "speed_ms": speed_ms, "direction_deg": 45.0}}}
 
 
 def matrix() -> list[Row]:
-    a, b = FAULT_AT_S, FAULT_AT_S
+    a = FAULT_AT_S
     all_links = lambda f: {"vehicle": f, "target": f, "mesh": f}      # noqa: E731
+    loss = [Row(f"{name} loss {int(p * 100)} %", {kind: Faults(loss=p, seed=11 + 10 * i + j)})
+            for i, (name, kind) in enumerate((("target", "target"), ("neighbour", "mesh"),
+                                              ("autopilot link", "vehicle")))
+            for j, p in enumerate((0.1, 0.3, 0.5))]
     return [
         Row("baseline"),
-        Row("target loss 30 %", {"target": Faults(loss=0.3, seed=11)}),
-        Row("target loss 50 %", {"target": Faults(loss=0.5, seed=12)}),
-        Row("neighbour loss 50 %", {"mesh": Faults(loss=0.5, seed=13)}),
-        Row("autopilot link loss 10 %", {"vehicle": Faults(loss=0.1, seed=14)}),
-        Row("autopilot link loss 30 %", {"vehicle": Faults(loss=0.3, seed=15)}),
+        *loss,
         Row("200 ms delay + 50 ms jitter on all links", all_links(Faults(delay_s=0.2, jitter_s=0.05, seed=16))),
         Row("duplication 20 % + reordering 20 % on all links",
             all_links(Faults(duplicate=0.2, reorder=0.2, reorder_s=0.1, seed=17))),
         Row("target silent 30 s", {"target": Faults(blackouts=((a, a + 30.0),))}, (a, a + 30.0)),
-        Row("neighbour 2 silent 60 s", {"mesh:2": Faults(blackouts=((b, b + 60.0),))}, (b, b + 60.0)),
+        Row("neighbour 2 silent 60 s", {"mesh:2": Faults(blackouts=((a, a + 60.0),))}, (a, a + 60.0)),
         Row("autopilot link of vehicle 2 down 10 s", {"vehicle:2": Faults(blackouts=((a, a + 10.0),))},
             (a, a + 10.0)),
+        Row("target fix 50 m off once (outlier)", events=(f"outlier:100:35.4,35.4@{a:g}",)),
+        Row("node 2 killed, restarted 10 s later", window=(a, a + 10.0), node_restarts=((2, a, a + 10.0),)),
+        Row("autopilot of vehicle 2 reboots", window=(a, a + 3.0), events=(f"reboot:2@{a:g}",)),
+        Row("operator: vehicle 2 to HOLD for 30 s, then GUIDED", window=(a, a + 30.0),
+            events=(f"mode:2:HOLD@{a:g}", f"mode:2:GUIDED@{a + 30.0:g}")),
+        Row("current 0.6 m/s (3 x rho)", patch=_current(0.6)),
+        Row("current 1.0 m/s (5 x rho)", patch=_current(1.0)),
     ]
 
 
@@ -75,35 +89,54 @@ CI_ROWS = ("baseline", "target loss 30 %", "target silent 30 s")
 def judge(result, row: Row) -> dict:
     tr = result.trace
     t = tr.t
-    worst = np.nanmax(tr.mpf_error_m, axis=1)
+    err = np.where(np.isnan(tr.mpf_error_m), -np.inf, tr.mpf_error_m)      # a vehicle without a node: unjudged
+    worst = np.where(np.isfinite(err.max(axis=1)), err.max(axis=1), np.nan)
     spread = gamma_spread(tr.gamma_m, common_period(result))
     recovery = None
     excluded = np.zeros_like(t, dtype=bool)
     if row.window is not None:
         t0, t1 = row.window
         after = t >= t1
-        bad = after & (worst >= RECOVERED_M)
+        bad = after & ~(worst < RECOVERED_M)
         last_bad = t[bad].max() if bad.any() else t1
         ok_until = t[after].max() if after.any() else t1
         recovery = float(last_bad - t1) if ok_until - last_bad >= SETTLE_S else math.inf
         excluded = (t >= t0) & (t < t1 + (recovery if math.isfinite(recovery) else math.inf))
-    judged = (t >= TRANSIENT_S) & ~excluded
+    judged = (t >= TRANSIENT_S) & ~excluded & np.isfinite(worst) & np.isfinite(spread)
     err_p95 = float(np.percentile(worst[judged], 95)) if judged.any() else math.nan
     gam_p95 = float(np.percentile(spread[judged], 95)) if judged.any() else math.nan
     during = (t >= row.window[0]) & (t < row.window[1]) if row.window else np.zeros_like(judged)
     ok = err_p95 < ERR_BOUND_M and gam_p95 < GAMMA_BOUND_M and (recovery is None or recovery <= RECOVERY_BOUND_S)
     return {"row": row.name, "mpf_error_p95_m": err_p95, "gamma_disagreement_p95_m": gam_p95,
-            "mpf_error_max_during_fault_m": float(np.nanmax(worst[during])) if during.any() else None,
+            "mpf_error_max_during_fault_m": float(np.nanmax(worst[during])) if np.isfinite(worst[during]).any()
+            else None,
             "recovery_s": recovery, "pass": bool(ok)}
+
+
+def row_scenario(row: Row, scenario: str = "paper-dob3"):
+    from .scenario import load_scenario
+    return load_scenario(scenario).with_overrides(duration_s=DURATION_S, patch=row.patch or None)
+
+
+def run_row_in_process(row: Row, scenario: str = "paper-dob3") -> dict:
+    """The row in one process (``fleet.memfleet``): the same nodes, SITL and faults on a simulated network."""
+    from .memfleet import MemFleet
+
+    run = MemFleet(row_scenario(row, scenario), faults=row.faults, events=row.events,
+                   node_restarts=row.node_restarts).run(DURATION_S)
+    verdict = judge(run, row)
+    verdict["links"] = run.links
+    verdict["node_log"] = [f"t={t:.1f} s [{vid}] {text}" for t, vid, text in run.log if t >= FAULT_AT_S - 1.0][:40]
+    return verdict
 
 
 def run_row(row: Row, out_dir, speedup: float = 8.0, scenario: str = "paper-dob3") -> dict:
     from .launch import run_loopback
     from .report import load_run
-    from .scenario import load_scenario
 
-    scn = load_scenario(scenario).with_overrides(duration_s=DURATION_S)
-    record = run_loopback(scn, out_dir, speedup=speedup, duration_s=DURATION_S, progress=False, faults=row.faults)
+    scn = row_scenario(row, scenario)
+    record = run_loopback(scn, out_dir, speedup=speedup, duration_s=DURATION_S, progress=False, faults=row.faults,
+                          events=row.events, node_restarts=row.node_restarts)
     try:
         verdict = judge(load_run(out_dir), row)
     except MpfError as exc:                  # a row whose run left no usable logs fails; the matrix goes on
@@ -113,6 +146,28 @@ def run_row(row: Row, out_dir, speedup: float = 8.0, scenario: str = "paper-dob3
     verdict["pass"] = verdict["pass"] and record["healthy"]
     verdict["relays"] = record.get("relays", [])
     return verdict
+
+
+def _in_process(args) -> dict:
+    row, scenario = args
+    return run_row_in_process(row, scenario)
+
+
+def run_matrix_in_process(names=None, workers: int = 2, json_path=None, scenario: str = "paper-dob3",
+                          progress=print) -> list[dict]:
+    """Every row (or those named) in-process, ``workers`` at a time (each a process: rows are CPU-bound)."""
+    import multiprocessing
+
+    rows = [r for r in matrix() if names is None or r.name in names]
+    results = [None] * len(rows)
+    ctx = multiprocessing.get_context("spawn")          # no inherited state between rows
+    with ctx.Pool(max(1, min(workers, len(rows)))) as pool:
+        for k, res in enumerate(pool.imap(_in_process, [(r, scenario) for r in rows])):
+            results[k] = res
+            progress(f"[{k + 1}/{len(rows)}] {rows[k].name}: {'pass' if res['pass'] else 'FAIL'}")
+    if json_path:
+        Path(json_path).write_text(json.dumps(results, indent=2))
+    return results
 
 
 def table(rows: list[dict]) -> str:
@@ -142,4 +197,5 @@ def run_matrix(names=None, speedup: float = 8.0, json_path=None, keep_dir=None, 
     return results
 
 
-__all__ = ["matrix", "run_row", "run_matrix", "judge", "table", "Row", "CI_ROWS"]
+__all__ = ["matrix", "run_row", "run_row_in_process", "run_matrix", "run_matrix_in_process", "judge", "table",
+           "Row", "CI_ROWS"]

@@ -83,7 +83,7 @@ class Fleet:
     logs: dict = field(default_factory=dict)
 
     def start(self, name: str, args: list) -> subprocess.Popen:
-        fh = open(self.out / f"{name}.log", "w")
+        fh = open(self.out / f"{name}.log", "a" if name in self.procs else "w")     # a restart appends
         self.logs[name] = fh
         # own process group: a Ctrl-C in the terminal reaches us, and we stop the children in order
         p = subprocess.Popen([sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT,
@@ -163,11 +163,13 @@ def replace_seed(f, seed: int):
 
 
 def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, progress: bool = True,
-                 faults: dict | None = None) -> dict:
+                 faults: dict | None = None, events=(), node_restarts=()) -> dict:
     """Run ``scn`` over MAVLink on 127.0.0.1 into ``out_dir``; returns the run record (``run.json``).
 
     ``faults`` makes links lossy through :class:`fleet.relay.FaultRelay` s, in simulated seconds from the
-    mission's start: ``{"target": Faults(loss=0.3), "mesh:2": Faults(blackouts=((300, 360),))}``."""
+    mission's start: ``{"target": Faults(loss=0.3), "mesh:2": Faults(blackouts=((300, 360),))}``;
+    ``events`` are the SITL's (``sitl.events``: ``"reboot:2@200"``, ...) and ``node_restarts``
+    ``(vehicle id, t_kill, t_start)``: that node is killed (SIGKILL, not a word) and started again."""
     from tqdm import tqdm
 
     out = Path(out_dir)
@@ -188,15 +190,16 @@ def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, p
         # mission's start for target and vehicles alike, as in the in-process simulation; the run
         # ends when the launcher stops the nodes (SIGTERM: each sends one zero setpoint)
         flags, relays = _fault_relays(scn, faults, base, hub, speedup)
+        node_args = {v.id: ["-m", "mpf_outer.run", "run", "--fleet", str(fleet_file), "--vehicle", str(v.id),
+                            "--speedup", str(speedup), "--duration", str(duration_s + 60.0 * speedup),
+                            "--log-dir", str(out), *flags.get(v.id, [])] for v in scn.vehicles}
         for v in scn.vehicles:
-            fl.start(f"node{v.id}", ["-m", "mpf_outer.run", "run", "--fleet", str(fleet_file), "--vehicle", str(v.id),
-                                     "--speedup", str(speedup), "--duration", str(duration_s + 60.0 * speedup),
-                                     "--log-dir", str(out), *flags.get(v.id, [])])
+            fl.start(f"node{v.id}", node_args[v.id])
         for v in scn.vehicles:
             fl.wait_for_line(f"node{v.id}", "mpf-outer: vehicle")
         fl.start("sitl", ["-m", "fleet.cli", "sitl", str(fleet_file), "--port", str(base), "--speedup", str(speedup),
                           "--duration", str(duration_s + 30.0 * speedup), "--out", f"127.0.0.1:{hub}",
-                          "--log-dir", str(out)])
+                          "--log-dir", str(out), *[f"--event={e}" for e in events]])
         fl.wait_for_line("sitl", "sysid", count=n + 1)
         for _, _, relay in relays:           # fault windows count from the mission's start
             relay.restart_clock()
@@ -208,17 +211,30 @@ def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, p
         next_line = 0.0                      # without a terminal: a line every tenth of the run
         t_sim0 = time.monotonic()
         end = t_sim0 + duration_s / speedup
+        kills = sorted((t_k, vid) for vid, t_k, _ in node_restarts)
+        starts = sorted((t_s, vid) for vid, _, t_s in node_restarts)
+        down: set = set()                    # nodes killed on purpose, not yet started again
         while time.monotonic() < end:
+            t_mission = (time.monotonic() - t_sim0) * speedup
+            while kills and kills[0][0] <= t_mission:
+                vid = kills.pop(0)[1]
+                fl.procs[f"node{vid}"].kill()
+                fl.procs[f"node{vid}"].wait()
+                down.add(f"node{vid}")
+            while starts and starts[0][0] <= t_mission:
+                vid = starts.pop(0)[1]
+                fl.start(f"node{vid}", node_args[vid])
+                down.discard(f"node{vid}")
             bar.n = min(int((time.monotonic() - t_sim0) * speedup), int(duration_s))
             bar.refresh()
             if progress and not tty and bar.n >= next_line:
                 print(f"  {bar.n:5d} / {int(duration_s)} sim s", file=sys.stderr, flush=True)
                 next_line += duration_s / 10.0
-            gone = [nm for nm in nodes + ["sitl", "hub"] if fl.procs[nm].poll() is not None]
+            gone = [nm for nm in nodes + ["sitl", "hub"] if nm not in down and fl.procs[nm].poll() is not None]
             if gone:
                 record["problems"].append(f"stopped early: {', '.join(gone)} exited")
                 break
-            time.sleep(0.25)
+            time.sleep(0.25 if not (kills or starts) else 0.02)
         bar.n = bar.total if not record["problems"] else bar.n
         bar.close()
     finally:

@@ -168,9 +168,10 @@ class Scenario:
     source: dict  # the merged TOML, for the record
 
     def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None,
-                       noise_free: bool = False) -> "Scenario":
-        """The same scenario with another seed / duration, or without measurement noise and loss."""
-        d = copy.deepcopy(self.source)
+                       noise_free: bool = False, patch: dict | None = None) -> "Scenario":
+        """The same scenario with another seed / duration, without measurement noise and loss, or with
+        ``patch`` (fleet-file tables) laid over it as ``extends`` would."""
+        d = copy.deepcopy(self.source) if not patch else _deep_merge(self.source, patch)
         if seed is not None:
             d["seed"] = seed
         if duration_s is not None:

@@ -70,7 +70,7 @@ class TlogWriter:
     """A MAVLink .tlog: each frame after its 8-byte big-endian Unix time in microseconds (as MAVProxy writes)."""
 
     def __init__(self, path: str):
-        self._fh = open(path, "wb")
+        self._fh = open(path, "ab")         # a restarted node carries on its log
 
     def write(self, frame: bytes) -> None:
         self._fh.write(int(time.time() * 1e6).to_bytes(8, "big") + bytes(frame))
@@ -278,9 +278,12 @@ class NodeShell:
         if log_dir:
             os.makedirs(log_dir, exist_ok=True)
             self.tlog = TlogWriter(os.path.join(log_dir, f"node{self.vid}.tlog"))
-            self._csv_fh = open(os.path.join(log_dir, f"node{self.vid}.csv"), "w", newline="")
+            path = os.path.join(log_dir, f"node{self.vid}.csv")
+            fresh = not os.path.exists(path) or os.path.getsize(path) == 0
+            self._csv_fh = open(path, "a", newline="")     # a restarted node appends (t_fleet_s goes on)
             self._csv = csv.writer(self._csv_fh)
-            self._csv.writerow(CSV_FIELDS)
+            if fresh:
+                self._csv.writerow(CSV_FIELDS)
         self._last_logged = None
         self._n_log = 0
         self.last_service = -math.inf
