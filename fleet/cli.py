@@ -245,8 +245,12 @@ def cmd_faults(args) -> int:
     known = {r.name for r in faults.matrix()}
     if names and not set(names) <= known:
         raise MpfError(f"--rows: unknown {sorted(set(names) - known)}; known: {sorted(known)}")
-    results = faults.run_matrix(names, speedup=args.speedup, json_path=args.json, keep_dir=args.keep,
-                                progress=lambda s: print(s, file=sys.stderr, flush=True))
+    say = lambda s: print(s, file=sys.stderr, flush=True)     # noqa: E731
+    if args.in_process:
+        results = faults.run_matrix_in_process(names, workers=args.workers, json_path=args.json, progress=say)
+    else:
+        results = faults.run_matrix(names, speedup=args.speedup, json_path=args.json, keep_dir=args.keep,
+                                    progress=say)
     print(faults.table(results))
     return 0 if all(r["pass"] for r in results) else 1
 
@@ -426,7 +430,11 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("dirs", nargs="+", metavar="DIR")
     cp.add_argument("--out", metavar="PNG", help="overlay plot (default compare.png)")
     cp.set_defaults(func=cmd_compare)
-    fa = sub.add_parser("faults", help="the fault matrix over MAVLink loopback, judged against stated bounds")
+    fa = sub.add_parser("faults", help="the fault matrix over MAVLink loopback (or in-process), judged against "
+                                       "stated bounds")
+    fa.add_argument("--in-process", action="store_true",
+                    help="run the rows in-process on a simulated network (fleet/memfleet.py): minutes, not tens")
+    fa.add_argument("--workers", type=int, default=2, help="in-process rows at a time (default 2)")
     fa.add_argument("--rows", help="comma-separated row names (default: all)")
     fa.add_argument("--speedup", type=_positive_float, default=8.0)
     fa.add_argument("--json", metavar="FILE")

@@ -126,7 +126,7 @@ def run_row_in_process(row: Row, scenario: str = "paper-dob3") -> dict:
                    node_restarts=row.node_restarts).run(DURATION_S)
     verdict = judge(run, row)
     verdict["links"] = run.links
-    verdict["node_log"] = [f"t={t:.1f} s [{vid}] {text}" for t, vid, text in run.log if t >= FAULT_AT_S - 1.0][:40]
+    verdict["node_log"] = [f"t={t:.1f} s [{vid}] {text}" for t, vid, text in run.log if t >= FAULT_AT_S - 1.0][:200]
     return verdict
 
 
