@@ -43,16 +43,29 @@ def _columns(path: Path) -> dict:
     return out
 
 
+MAX_GAP_S = 2.0     # a log silent longer than this (a node down, a restart) is not bridged
+
+
+def _gaps(grid, t):
+    """Grid times that fall in a gap of more than MAX_GAP_S between two samples of ``t``."""
+    k = np.clip(np.searchsorted(t, grid), 1, max(1, len(t) - 1))
+    return (t[k] - t[k - 1]) > MAX_GAP_S if len(t) > 1 else np.zeros(grid.shape, bool)
+
+
 def _interp(grid, t, y):
     ok = np.isfinite(t) & np.isfinite(y)
     if ok.sum() < 2:
         return np.full(grid.shape, np.nan)
-    return np.interp(grid, t[ok], y[ok], left=np.nan, right=np.nan)
+    out = np.interp(grid, t[ok], y[ok], left=np.nan, right=np.nan)
+    out[_gaps(grid, t[ok])] = np.nan
+    return out
 
 
 def _interp_angle(grid, t, a):
     ok = np.isfinite(t) & np.isfinite(a)
-    return np.interp(grid, t[ok], np.unwrap(a[ok]), left=np.nan, right=np.nan)
+    out = np.interp(grid, t[ok], np.unwrap(a[ok]), left=np.nan, right=np.nan)
+    out[_gaps(grid, t[ok])] = np.nan
+    return out
 
 
 def _previous(grid, t, y):

@@ -45,10 +45,10 @@ def test_the_whole_matrix_in_process():
     assert said("target silent 30 s", 1, "target silent: hold") and said("target silent 30 s", 1, "target back")
     assert said("neighbour 2 silent 60 s", 1, "neighbour 2 silent") and said("neighbour 2 silent 60 s", 1,
                                                                              "neighbour 2 heard")
-    assert said("node 2 killed, restarted 10 s later", 2, "joined the formation")
+    assert said("node 2 killed and restarted 10 s later", 2, "joined the formation")
     assert said("autopilot of vehicle 2 reboots", 2, "autopilot restarted")
     assert said("autopilot of vehicle 2 reboots", 2, "engaged", after=faults.FAULT_AT_S + 3.0)
-    hold = "operator: vehicle 2 to HOLD for 30 s, then GUIDED"
+    hold = "operator: vehicle 2 in HOLD for 30 s then GUIDED"
     assert said(hold, 2, "operator has the vehicle") and said(hold, 2, "engaged", after=faults.FAULT_AT_S + 30.0)
     # an outlier costs nothing (the estimator's gate), the compensated delay and 5 x rho little
     assert by["target fix 50 m off once (outlier)"]["mpf_error_p95_m"] < base["mpf_error_p95_m"] + 0.1
