@@ -186,6 +186,41 @@ def test_signing_rejects_unsigned_and_wrongly_signed(sitl):
             c.close()
 
 
+def test_with_signing_unsigned_and_wrongly_signed_setpoints_and_mode_changes_do_nothing(sitl):
+    """An attacker in radio range, without the key, can neither drive the boat nor take it out of GUIDED."""
+    key = signing_key("mpf-test")
+    _, ep, v = sitl(key=key)
+    right = Client(ep.port, key=key)
+    attackers = [Client(ep.port), Client(ep.port, key=signing_key("guess")), Client(ep.port, sysid=1)]
+    try:
+        for m in (M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, GUIDED, 0, 0, 0, 0, 0),
+                  M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)):
+            right.send(m)
+            assert right.expect("COMMAND_ACK", where=lambda a, c=m.command: a.command == c)[0].result == 0
+        assert v.mode == GUIDED and v.armed
+        full = M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_BODY_NED, 0x05C7,
+                                                               0, 0, 0, 1.7, 0, 0, 0, 0, 0, 0, 1.0)
+        hold = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)
+        disarm = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
+        applied, bad = v.counters.setpoints_applied, ep.stats.bad_signature
+        for _ in range(10):
+            for a in attackers:
+                for m in (full, hold, disarm):
+                    a.send(m)
+            time.sleep(0.02)
+        time.sleep(0.3)
+        assert v.counters.setpoints_applied == applied and v.mode == GUIDED and v.armed
+        assert ep.stats.bad_signature - bad == 10 * len(attackers) * 3          # every one counted
+        right.send(full)
+        deadline = time.monotonic() + 2.0
+        while v.counters.setpoints_applied == applied and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert v.counters.setpoints_applied == applied + 1                     # the key holder still drives
+    finally:
+        for c in (right, *attackers):
+            c.close()
+
+
 def test_cli_runs_and_stops_on_sigterm(tmp_path):
     import signal
     import subprocess
