@@ -266,14 +266,22 @@ def cmd_sitl(args) -> int:
 
     scn = load_scenario(args.scenario)
     eps = sitl_endpoints(scn, args.port, args.bind, tuple(args.out), signing_key(args.key) if args.key else None)
+    if args.only:
+        try:
+            only = {int(x) for x in args.only.split(",")}
+        except ValueError:
+            raise MpfError(f"--only: comma-separated system ids, got {args.only!r}") from None
+        if not only <= {ep.sysid for ep in eps}:
+            raise MpfError(f"--only: no such vehicle or target in the fleet file: {sorted(only - {e.sysid for e in eps})}")
+        eps = [ep for ep in eps if ep.sysid in only]
     server = SitlServer(eps, speedup=args.speedup)
     try:
         server.open()
     except OSError as exc:
         raise MpfError(f"cannot open the SITL's UDP ports: {exc}") from None
     for ep in eps:
-        print(f"{'target ' if ep is eps[-1] else 'vehicle'} sysid {ep.sysid:3d} on udp {ep.bind_host}:{ep.port}",
-              flush=True)
+        kind = "vehicle" if hasattr(ep.entity, "state") else "target "
+        print(f"{kind} sysid {ep.sysid:3d} on udp {ep.bind_host}:{ep.port}", flush=True)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
     truth = TruthLog(os.path.join(args.log_dir, "truth.csv"), eps) if args.log_dir else None
@@ -294,7 +302,7 @@ def cmd_sitl(args) -> int:
         if truth is not None:
             truth(t_sim)
     try:
-        server.run(duration_s=args.duration, on_tick=on_tick)
+        server.run(duration_s=args.duration, on_tick=on_tick, clock_start_unix=args.clock_start)
     finally:
         server.close()
         if truth is not None:
@@ -450,6 +458,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also stream every vehicle's and the target's messages to HOST:PORT (e.g. a hub)")
     st.add_argument("--key", metavar="PASSPHRASE", help="MAVLink 2 signing passphrase")
     st.add_argument("--log-dir", metavar="DIR", help="write DIR/truth.csv: the vehicles' and target's true states")
+    st.add_argument("--only", metavar="ID,ID", help="run only these vehicles / the target (system ids)")
+    st.add_argument("--clock-start", type=float, metavar="UNIX_S",
+                    help="simulation time 0 at this wall-clock time (SITL processes on one host share a clock)")
     st.add_argument("--event", action="append", default=[], metavar="KIND:ID[:ARG]@T",
                     help="a scheduled fault (repeatable): reboot:ID@T, mode:ID:HOLD@T, outlier:ID:DN,DE@T")
     st.set_defaults(func=cmd_sitl)

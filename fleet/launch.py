@@ -82,11 +82,12 @@ class Fleet:
     procs: dict = field(default_factory=dict)
     logs: dict = field(default_factory=dict)
 
-    def start(self, name: str, args: list) -> subprocess.Popen:
+    def start(self, name: str, args: list, prefix: list = ()) -> subprocess.Popen:
+        """``python args`` (after ``prefix``, e.g. ``ip netns exec NS``, which execs it: the pid is python's)."""
         fh = open(self.out / f"{name}.log", "a" if name in self.procs else "w")     # a restart appends
         self.logs[name] = fh
         # own process group: a Ctrl-C in the terminal reaches us, and we stop the children in order
-        p = subprocess.Popen([sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT,
+        p = subprocess.Popen([*prefix, sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT,
                              start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
         self.procs[name] = p
         return p

@@ -172,15 +172,19 @@ class SitlServer:
     def stop(self, *_args) -> None:
         self._stop = True
 
-    def run(self, duration_s: float | None = None, on_tick=None) -> None:
+    def run(self, duration_s: float | None = None, on_tick=None, clock_start_unix: float | None = None) -> None:
+        """Serve until stopped or ``duration_s``; ``clock_start_unix``: simulation time 0 is this wall-clock
+        instant (several SITL processes, e.g. one per network namespace, then share one simulated clock)."""
         sel = selectors.DefaultSelector()
         for ep in self.endpoints:
             sel.register(ep.sock, selectors.EVENT_READ, ep)
         mono0 = time.monotonic()
+        if clock_start_unix is not None:
+            mono0 -= time.time() - clock_start_unix
         try:
             while not self._stop:
                 now = time.monotonic()
-                self.t_sim = (now - mono0) * self.speedup
+                self.t_sim = max(0.0, (now - mono0) * self.speedup)
                 if duration_s is not None and self.t_sim >= duration_s:
                     break
                 unix = time.time()

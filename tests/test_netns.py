@@ -1,0 +1,39 @@
+"""The paper's fleet as separate hosts: each vehicle (SITL autopilot + node) in its own network
+namespace, the target in another, a MAVLink router on a shore namespace, one bridge as the radio
+network (fleet/netns.py). It must reach the same formation as the loopback fleet
+(tests/test_loopback_fleet.py: MPF error p95 < 0.6 m, path-variable spread p95 < 2 m), here judged
+on the true error from the SITLs' own truth logs."""
+
+import csv
+import subprocess
+
+import pytest
+
+from fleet import faults
+from fleet.netns import run_netns, unavailable
+from fleet.report import load_run
+from fleet.scenario import load_scenario
+
+WHY = unavailable()
+
+
+@pytest.mark.skipif(WHY is not None, reason=f"no network namespaces here: {WHY}")
+def test_the_fleet_across_network_namespaces_reaches_the_loopback_formation(tmp_path):
+    before = set(subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split())
+    scn = load_scenario("paper-dob3").with_overrides(duration_s=300.0)
+    rec = run_netns(scn, tmp_path, speedup=8.0, duration_s=300.0)
+    assert rec["healthy"], rec["problems"]
+    assert set(rec["exit_codes"].values()) == {0}
+    verdict = faults.judge(load_run(tmp_path), faults.Row("netns"))
+    assert verdict["mpf_error_p95_m"] < 0.6 and verdict["gamma_disagreement_p95_m"] < 2.0, verdict
+    for vid in rec["vehicles"]:
+        rows = list(csv.DictReader(open(tmp_path / f"node{vid}.csv")))
+        late = [r for r in rows if float(r["t_s"]) > 150.0]
+        # both neighbours heard through the router on the shore host, the target across the radio
+        assert late and all(r["neighbours"] == "2" for r in late)
+        assert all(r["target_n_m"] != "" for r in late)
+    # nothing left behind: namespaces, and (with them) the veth legs and the bridge
+    after = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+    assert set(after) <= before
+    links = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True).stdout
+    assert "mpfbr" not in links
