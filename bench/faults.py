@@ -1,10 +1,13 @@
 """The fault matrix over MAVLink loopback (see fleet/faults.py for the rows and their bounds).
 
     python3 bench/faults.py [--rows NAME,NAME] [--speedup 8] [--json faults.json] [--keep DIR]
+    python3 bench/faults.py --in-process [--workers 2] [--json faults.json]
 
-Same as ``mpf-fleet faults``. Each row is a 360 s `paper-dob3` run (about a minute of wall time
-at 8x on two cores); the table says, per row, the MPF error and path-variable disagreement p95
-outside the fault window, the worst error during it, the recovery time and the verdict.
+Same as ``mpf-fleet faults``. Over MAVLink each row is a 360 s `paper-dob3` run (about a minute of
+wall time at 8x on two cores; the whole matrix about 25 minutes); in-process (fleet/memfleet.py:
+the same nodes, SITL and faults on a simulated network) the whole matrix takes about two minutes.
+The table says, per row, the MPF error and path-variable disagreement p95 outside the fault
+window, the worst error during it, the recovery time and the verdict.
 """
 
 import os

@@ -66,7 +66,8 @@ FOLLOW_TARGET_HOLD_S = 5.0      # FOLLOW_TARGET heard within this: the target's 
 OTHERS_FRESH_S = 2.0            # another vehicle's position older than this does not count for separation
 ORIGIN_RETRY_S = 5.0            # no EKF origin yet: ask again this often
 NEIGHBOUR_GRACE_PERIODS = 3.0   # waiting for a position: listen this many neighbour periods for the fleet
-REBOOT_BACKSTEP_S = 1.0         # the autopilot's time_boot_ms going back this far: it restarted
+CLOCK_GATE_S = 2.0              # a pose whose time_boot_ms is this far off the autopilot's clock is dropped...
+CLOCK_CONFIRM = 5               # ...unless this many in a row agree on a new clock: a reboot (or a clock change)
 DEADLOCK_S = 10.0               # stopped for separation this long: the higher system id turns away
 
 
@@ -239,7 +240,7 @@ class NodeCore:
         self.timesync = TimeSync()          # the autopilot link's round trip and clock offset
         self.predictor = PosePredictor(max_horizon_s=c.telemetry_timeout_s)
         self.predicted = None               # (t_law, pos, yaw) the last step ran on
-        self._boot_s = None                 # the autopilot's latest time_boot_ms, in s (a reboot sends it back)
+        self._clock_candidate = None        # (offset, count) of poses off the autopilot's clock
         self._may_engage = c.auto_engage    # auto_engage engages once: an operator who takes the vehicle keeps it
         self._wait_pos_t = None             # when the position wait began
 
@@ -359,9 +360,9 @@ class NodeCore:
             if fix is None:
                 self.stats.invalid_telemetry += 1
                 return
-            if self._boot_s is not None and fix.t_s < self._boot_s - REBOOT_BACKSTEP_S:
-                self._autopilot_restarted()
-            self._boot_s = fix.t_s
+            if not self._on_vehicle_clock(fix.t_s, t):
+                self.stats.invalid_telemetry += 1
+                return
             if self._yaw is not None:
                 # the pose's own sample time on our clock: through the TIMESYNC offset when the
                 # autopilot answers it, else by the least-delay mapping of time_boot_ms (which takes
@@ -446,6 +447,28 @@ class NodeCore:
             self.stats.neighbour_rejected += 1
         else:
             self.stats.neighbour_messages += 1
+
+    def _on_vehicle_clock(self, t_s: float, t: float) -> bool:
+        """Is a pose stamped ``t_s`` (time_boot_ms) on the autopilot's clock as learnt so far? One that is
+        not (a corrupt or hostile stamp) is dropped, and cannot skew the clock; ``CLOCK_CONFIRM`` in a
+        row that agree on a new clock are believed: behind the old one, the autopilot rebooted."""
+        ref = self._vehicle_clock.offset
+        off = t - t_s
+        if ref is None or abs(off - ref) < CLOCK_GATE_S:
+            self._clock_candidate = None
+            return True
+        cand = self._clock_candidate
+        count = cand[1] + 1 if cand is not None and abs(off - cand[0]) < 0.5 else 1
+        self._clock_candidate = (off if count == 1 else cand[0], count)
+        if count < CLOCK_CONFIRM:
+            return False
+        self._clock_candidate = None
+        if off > ref:                                  # its clock went back: it booted again
+            self._autopilot_restarted()
+        else:
+            self._vehicle_clock = StampMapper()
+            self._say("mpf: the autopilot's clock jumped; re-learnt", M.MAV_SEVERITY_WARNING)
+        return True
 
     def _autopilot_restarted(self) -> None:
         """Its clock went back: it booted again, with its default streams, no EKF origin yet, and

@@ -465,3 +465,21 @@ def test_an_operator_who_takes_the_vehicle_keeps_it_until_handing_it_back_even_w
     lp.run(1.0)
     assert lp.node.state == "engaged" and lp.node.stats.engagements == 2
     assert lp.sent("SET_POSITION_TARGET_LOCAL_NED", since=t_back + 0.2)
+
+
+@pytest.mark.parametrize("boot_ms", [0, 10, 4_000_000_000])
+def test_a_pose_stamped_off_the_autopilots_clock_is_dropped_and_is_not_a_reboot(boot_ms):
+    lp = Loop(auto_engage=True)
+    lp.run(100.0)
+    assert lp.node.state == "engaged"
+    bad = lp.node.stats.invalid_telemetry
+    forged = M.MAVLink_global_position_int_message(boot_ms, 411850000, -87050000, 0, 0, 0, 0, 0, 0)
+    for _ in range(3):                                # a few, among the real ones
+        lp.inject = lambda t, m=forged: lp.w_vehicle([m])
+        lp.run(0.02)
+        lp.inject = None
+        lp.run(0.2)
+    lp.run(5.0)
+    assert lp.node.stats.invalid_telemetry == bad + 3 and lp.node.stats.autopilot_restarts == 0
+    assert lp.node.state == "engaged" and lp.node.stats.engagements == 1
+    assert math.hypot(*lp.node.last_setpoint.e_body_m) < 0.5
