@@ -60,18 +60,25 @@ def free_udp_block(n: int, attempts: int = 200) -> int:
     raise MpfError(f"no block of {n} free UDP ports on 127.0.0.1")
 
 
-def resolved_fleet(scn: Scenario, base: int, hub: int, duration_s: float) -> dict:
-    """The fleet file with every link on 127.0.0.1: vehicle k on ``base + k``, the target after them."""
+def fleet_with_links(scn: Scenario, duration_s: float, vehicle_url, mesh_url: str, target_url: str) -> dict:
+    """The fleet file of ``scn`` for ``duration_s``, vehicle ``k`` at ``vehicle_url(k)``, the nodes' mesh
+    and the target at theirs, the nodes engaging by themselves."""
     d = copy.deepcopy(scn.source)
     d["duration_s"] = duration_s
     if d.get("transient_s", 0.0) >= duration_s:
         d.pop("transient_s")
     for k, v in enumerate(d["vehicles"]):
-        v["connection"] = f"udpout:127.0.0.1:{base + k}"
-    d.setdefault("communication", {})["connection"] = f"udpout:127.0.0.1:{hub}"
-    d.setdefault("target", {})["connection"] = f"udpout:127.0.0.1:{base + len(d['vehicles'])}"
+        v["connection"] = vehicle_url(k)
+    d.setdefault("communication", {})["connection"] = mesh_url
+    d.setdefault("target", {})["connection"] = target_url
     d.setdefault("node", {}).setdefault("auto_engage", True)
     return d
+
+
+def resolved_fleet(scn: Scenario, base: int, hub: int, duration_s: float) -> dict:
+    """The fleet file with every link on 127.0.0.1: vehicle k on ``base + k``, the target after them."""
+    return fleet_with_links(scn, duration_s, lambda k: f"udpout:127.0.0.1:{base + k}", f"udpout:127.0.0.1:{hub}",
+                            f"udpout:127.0.0.1:{base + len(scn.vehicles)}")
 
 
 @dataclass

@@ -23,7 +23,6 @@ happens.
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import random
@@ -36,7 +35,7 @@ import tomli_w
 
 from mpf_outer.errors import MpfError
 
-from .launch import Fleet
+from .launch import Fleet, fleet_with_links
 from .scenario import Scenario
 
 VEHICLE_PORT, HUB_PORT = 5760, 14600
@@ -112,16 +111,9 @@ class Topology:
 
 def netns_fleet(scn: Scenario, topo: Topology, duration_s: float) -> dict:
     """The fleet file as the hosts see it: own autopilot on loopback, target and router across the radio."""
-    d = copy.deepcopy(scn.source)
-    d["duration_s"] = duration_s
-    if d.get("transient_s", 0.0) >= duration_s:
-        d.pop("transient_s")
-    for k, v in enumerate(d["vehicles"]):
-        v["connection"] = f"udpout:127.0.0.1:{VEHICLE_PORT + k}"
-    d.setdefault("communication", {})["connection"] = f"udpout:{topo.addr('shore')}:{HUB_PORT}"
-    d.setdefault("target", {})["connection"] = f"udpout:{topo.addr('target')}:{VEHICLE_PORT + len(d['vehicles'])}"
-    d.setdefault("node", {}).setdefault("auto_engage", True)
-    return d
+    return fleet_with_links(scn, duration_s, lambda k: f"udpout:127.0.0.1:{VEHICLE_PORT + k}",
+                            f"udpout:{topo.addr('shore')}:{HUB_PORT}",
+                            f"udpout:{topo.addr('target')}:{VEHICLE_PORT + len(scn.vehicles)}")
 
 
 def _merge_truth(out: Path, parts: list) -> None:
