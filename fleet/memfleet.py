@@ -151,7 +151,8 @@ class MemFleet:
             self._said[k] = 0
 
     # -- the run -------------------------------------------------------------------
-    def run(self, duration_s: float, progress=None) -> MemRun:
+    def run(self, duration_s: float, progress=None, on_tick=None) -> MemRun:
+        """Run to ``duration_s``; ``progress(t, duration)`` now and then, ``on_tick(t)`` after every tick."""
         scn, N = self.scn, len(self.ids)
         period = 1.0 / scn.control_rate_hz
         steps = int(round(duration_s * scn.control_rate_hz))
@@ -195,6 +196,8 @@ class MemFleet:
             while k_sample < steps and tr.t[k_sample] <= t + 1e-9:
                 self._sample(tr, k_sample, eps, paths)
                 k_sample += 1
+            if on_tick is not None:
+                on_tick(t)
             if progress is not None and tick % max(1, ticks // 20) == 0:
                 progress(t, duration_s)
         links = {f"{kind}:{vid}": {"up": vars(a.stats), "down": vars(b.stats)}

@@ -43,29 +43,16 @@ def _columns(path: Path) -> dict:
     return out
 
 
-MAX_GAP_S = 2.0     # a log silent longer than this (a node down, a restart) is not bridged
-
-
-def _gaps(grid, t):
-    """Grid times that fall in a gap of more than MAX_GAP_S between two samples of ``t``."""
-    k = np.clip(np.searchsorted(t, grid), 1, max(1, len(t) - 1))
-    return (t[k] - t[k - 1]) > MAX_GAP_S if len(t) > 1 else np.zeros(grid.shape, bool)
-
-
 def _interp(grid, t, y):
     ok = np.isfinite(t) & np.isfinite(y)
     if ok.sum() < 2:
         return np.full(grid.shape, np.nan)
-    out = np.interp(grid, t[ok], y[ok], left=np.nan, right=np.nan)
-    out[_gaps(grid, t[ok])] = np.nan
-    return out
+    return np.interp(grid, t[ok], y[ok], left=np.nan, right=np.nan)
 
 
 def _interp_angle(grid, t, a):
     ok = np.isfinite(t) & np.isfinite(a)
-    out = np.interp(grid, t[ok], np.unwrap(a[ok]), left=np.nan, right=np.nan)
-    out[_gaps(grid, t[ok])] = np.nan
-    return out
+    return np.interp(grid, t[ok], np.unwrap(a[ok]), left=np.nan, right=np.nan)
 
 
 def _previous(grid, t, y):
@@ -136,7 +123,13 @@ def load_run(run_dir) -> SimResult:
             pos[:, i, 0] = _interp(grid_f, tn, n["pos_n_m"])
             pos[:, i, 1] = _interp(grid_f, tn, n["pos_e_m"])
             yaw[:, i] = _interp(grid_f, tn, n["heading_unwrapped_rad"])
-        gamma[:, i] = _interp(grid_f, tn, n["gamma_m"])
+        g = n["gamma_m"]
+        path = scn.vehicles[i].path
+        if path.closed and np.isfinite(g).all() and len(g):
+            # a node that joins (or rejoins after a restart) may take gamma modulo the period: unwrapped,
+            # the log does not swing round the circle between two of its rows
+            g = np.unwrap(g, period=path.period)
+        gamma[:, i] = _interp(grid_f, tn, g)
         spd[:, i] = _previous(grid_f, tn, n["speed_cmd_ms"])
         rate[:, i] = _previous(grid_f, tn, n["yaw_rate_cmd_rads"])
         for arr, key in ((v_r, "v_r_ms"), (g_e, "g_e_ms"), (g_w, "g_w_ms"), (d_w, "d_w_hat_rads")):
