@@ -26,8 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mpf_outer.cliargs import hostport as _hostport
+from mpf_outer.cliargs import positive as _positive_float
+from mpf_outer.cliargs import udp_port as _port
 from mpf_outer.errors import MpfError
-from sitl.cli import _hostport, _port  # the SITL's own argument checks, one copy
 
 
 def _gain_report(sc, metrics: dict, result) -> list[str]:
@@ -370,16 +372,6 @@ def cmd_hub(args) -> int:
         hub.close()
     print(f"hub: {hub.datagrams} datagrams from {len(hub.peers)} peers", flush=True)
     return 0
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
 
 
 def _seed(text: str) -> int:

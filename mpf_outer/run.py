@@ -36,28 +36,9 @@ import signal
 import sys
 import time
 
+from .cliargs import floats as _floats
+from .cliargs import positive as _positive
 from .errors import ConfigError, MpfError
-
-
-def _floats(text: str, n: int, what: str) -> list[float]:
-    try:
-        vals = [float(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers") from None
-    if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} finite numbers, got {text!r}")
-    return vals
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
-
 
 CSV_FIELDS = ("t_s", "t_fleet_s", "state", "mode", "speed_cmd_ms", "yaw_rate_cmd_rads", "law_speed_ms", "law_yaw_rate_rads",
               "e_x_m", "e_y_m", "gamma_m", "gamma_dot_ms", "v_r_ms", "g_e_ms", "g_w_ms",
@@ -132,7 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _scenario(args):
     """The fleet file, or a one-vehicle fleet built from the flags (one schema either way)."""
-    from fleet.scenario import load_scenario, scenario_from_dict   # the fleet file's one schema
+    from fleet.scenario import (  # the fleet file's one schema
+        load_scenario,
+        scenario_from_dict,
+    )
 
     if args.fleet:
         if args.sysid is not None or args.origin is not None:

@@ -22,6 +22,10 @@ import sys
 import numpy as np
 import pymap3d
 
+from mpf_outer.cliargs import floats as _floats
+from mpf_outer.cliargs import hostport as _hostport
+from mpf_outer.cliargs import positive as _positive
+from mpf_outer.cliargs import udp_port as _port
 from mpf_outer.errors import ConfigError
 
 from .environment import ConstantCurrent, NoCurrent
@@ -33,45 +37,11 @@ from .target import CircleTarget
 from .target_link import TargetBroadcaster
 
 
-def _floats(text: str, n: int, what: str) -> list[float]:
-    parts = text.split(",")
-    try:
-        vals = [float(p) for p in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, got {text!r}") from None
-    if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated finite numbers, got {text!r}")
-    return vals
-
-
 def _home(text: str):
     lat, lon, alt, hdg = _floats(text, 4, "--home")
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
         raise argparse.ArgumentTypeError(f"--home: latitude/longitude out of range in {text!r}")
     return lat, lon, alt, hdg
-
-
-def _hostport(text: str):
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
-    return host, int(port)
-
-
-def _port(text: str) -> int:
-    if not text.isdigit() or not 0 <= int(text) < 65536:
-        raise argparse.ArgumentTypeError(f"expected a UDP port 0..65535, got {text!r}")
-    return int(text)
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
 
 
 def build_parser() -> argparse.ArgumentParser:
