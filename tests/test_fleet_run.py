@@ -42,7 +42,7 @@ def _fleet(tmp_path):
 
 
 def _ours(marker: str) -> list:
-    """Processes whose command line mentions ``marker`` (this test's directory)."""
+    """(pid, command line) of the processes whose command line mentions ``marker`` (this test's directory)."""
     found = []
     for pid in os.listdir("/proc"):
         if pid.isdigit():
@@ -51,7 +51,7 @@ def _ours(marker: str) -> list:
             except OSError:
                 continue
             if marker in cmd and int(pid) != os.getpid():
-                found.append(cmd)
+                found.append((int(pid), cmd))
     return found
 
 
@@ -183,14 +183,8 @@ def test_a_node_that_dies_fails_the_run_and_everything_is_stopped(tmp_path):
         deadline = time.monotonic() + 60
         victim = None
         while time.monotonic() < deadline and victim is None:
-            for pid in os.listdir("/proc"):
-                if pid.isdigit():
-                    try:
-                        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-                    except OSError:
-                        continue
-                    if str(out).encode() in b" ".join(cmd) and b"mpf_outer.run" in cmd and b"3" in cmd:
-                        victim = int(pid)
+            victim = next((pid for pid, cmd in _ours(str(out)) if "mpf_outer.run" in cmd and "--vehicle 3 " in cmd),
+                          None)
             time.sleep(0.5)
         assert victim is not None
         while time.monotonic() < deadline and not ((out / "node3.log").is_file()
