@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import select
 import socket
-import threading
 
 import numpy as np
 
@@ -28,6 +27,7 @@ from sitl.server import Endpoint
 from sitl.target_link import TargetBroadcaster
 
 from .nodes import geodetic_origin
+from .pump import Pumped
 from .scenario import Scenario
 
 
@@ -59,7 +59,7 @@ def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", o
     return eps
 
 
-class Hub:
+class Hub(Pumped):
     """A UDP hub on ``bind:port`` (0 = a free port): each datagram to every other known peer."""
 
     def __init__(self, port: int = 0, bind: str = "127.0.0.1"):
@@ -70,8 +70,7 @@ class Hub:
         self.peers: list = []
         self.datagrams = 0
         self.send_errors = 0
-        self._stop = threading.Event()
-        self._thread = None
+        self._init_pump()
 
     def poll(self, timeout_s: float = 0.05) -> None:
         """Forward whatever has arrived, waiting at most ``timeout_s`` for the first datagram."""
@@ -92,20 +91,10 @@ class Hub:
                         self.send_errors += 1
             ready, _, _ = select.select([self.sock], [], [], 0.0)
 
-    def start(self) -> "Hub":
-        """Run in a daemon thread until :meth:`close`."""
-        def loop():
-            while not self._stop.is_set():
-                self.poll()
-        self._thread = threading.Thread(target=loop, name=f"hub:{self.port}", daemon=True)
-        self._thread.start()
-        return self
+    _kind = "hub"
 
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self.sock.close()
+    def _sockets(self) -> list:
+        return [self.sock]
 
 
 __all__ = ["sitl_endpoints", "Hub"]

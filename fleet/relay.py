@@ -28,11 +28,12 @@ import math
 import random
 import select
 import socket
-import threading
 import time
 from dataclasses import dataclass, field
 
 from mpf_outer.errors import ConfigError
+
+from .pump import Pumped
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,7 @@ class _Direction:
         return out
 
 
-class FaultRelay:
+class FaultRelay(Pumped):
     def __init__(self, server: tuple, up: Faults = Faults(), down: Faults = Faults(), listen_port: int = 0,
                  bind: str = "127.0.0.1"):
         self.server = server
@@ -113,8 +114,7 @@ class FaultRelay:
         self._queue: list = []
         self._seq = itertools.count()
         self._t0 = time.monotonic()
-        self._stop = threading.Event()
-        self._thread = None
+        self._init_pump()
 
     def _enqueue(self, direction: _Direction, data: bytes, dest_sock, dest) -> None:
         now = time.monotonic()
@@ -149,20 +149,10 @@ class FaultRelay:
         """Blackout windows count from now."""
         self._t0 = time.monotonic()
 
-    def start(self) -> "FaultRelay":
-        def loop():
-            while not self._stop.is_set():
-                self.poll()
-        self._thread = threading.Thread(target=loop, name=f"relay:{self.port}", daemon=True)
-        self._thread.start()
-        return self
+    _kind = "relay"
 
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self.sock.close()
-        self.upstream.close()
+    def _sockets(self) -> list:
+        return [self.sock, self.upstream]
 
 
 __all__ = ["Faults", "FaultRelay", "DirectionStats"]
