@@ -113,6 +113,10 @@ class MemFleet:
         self.t = 0.0
         self.log: list = []
         self._said = [0] * len(ids)
+        # the receiving ends, made once: to node k, to vehicle k, and node k's values to the hub
+        self._to_node = [self._node_inbox(k) for k in range(len(ids))]
+        self._to_vehicle = [self.vehicles[k].handle for k in range(len(ids))]
+        self._to_hub = [(lambda msg, _t, k=k: self._via_hub(k, msg)) for k in range(len(ids))]
 
     def _new_node(self, vid: int):
         return node_for(self.scn, vid, auto_engage=True)
@@ -126,21 +130,18 @@ class MemFleet:
         for t_rel in link[0 if up else 1].schedule(self.t, self.t):
             heapq.heappush(self._queue, (t_rel, next(self._seq), deliver, msg))
 
-    def _to_node(self, k: int):
+    def _node_inbox(self, k: int):
         def deliver(msg, t):
             node = self.nodes[k]
             if node is not None:
                 node.handle(msg, t)
         return deliver
 
-    def _to_vehicle(self, k: int):
-        return lambda msg, t: self.vehicles[k].handle(msg, t)
-
     def _via_hub(self, k_from: int, msg) -> None:
         """Node/vehicle ``k_from`` -> hub -> every other node (each on its own mesh link down)."""
         for j, vid in enumerate(self.ids):
             if j != k_from:
-                self._send("mesh", vid, False, self._to_node(j), msg)
+                self._send("mesh", vid, False, self._to_node[j], msg)
 
     def _restart_nodes(self, t: float) -> None:
         while self.kills and self.kills[0][0] <= t + 1e-9:
@@ -160,8 +161,7 @@ class MemFleet:
                       np.zeros((steps, N), bool))
         eps = [np.array(v.controller.epsilon_m) for v in scn.vehicles]
         paths = [v.path for v in scn.vehicles]
-        to_node = [self._to_node(k) for k in range(N)]
-        to_vehicle = [self._to_vehicle(k) for k in range(N)]
+        to_node, to_vehicle = self._to_node, self._to_vehicle
         k_sample, ticks = 0, int(round(duration_s / self.dt))
         for tick in range(1, ticks + 1):
             self.t = t = tick * self.dt
@@ -187,7 +187,7 @@ class MemFleet:
                 for m in self.codec_node[k](node.pop_outgoing()):
                     kind = m.get_type()
                     if kind == "DEBUG_VECT":
-                        self._send("mesh", vid, True, lambda msg, _t, k=k: self._via_hub(k, msg), m)
+                        self._send("mesh", vid, True, self._to_hub[k], m)
                     else:
                         self._send("vehicle", vid, True, to_vehicle[k], m)
                 while self._said[k] < len(node.log):
