@@ -26,8 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mpf_outer.cliargs import expect_node as _expect_node
 from mpf_outer.cliargs import hostport as _hostport
 from mpf_outer.cliargs import positive as _positive_float
+from mpf_outer.cliargs import speedup as _speedup
 from mpf_outer.cliargs import udp_port as _port
 from mpf_outer.errors import MpfError
 
@@ -123,8 +125,14 @@ def _finish(out, record, args) -> int:
     except MpfError as exc:
         problems.append(f"no metrics: {exc}")
         result = None
+    if result is not None and "clock_health" not in record and (Path(out) / "sitl.json").is_file():
+        from .health import clock_health            # a run of our SITL without the launcher's record
+        record = dict(record, vehicles=list(result.vehicle_ids))
+        record["clock_health"], clock_problems = clock_health(out, record)
+        problems += clock_problems
     if result is not None:
-        metrics["run"] = {k: record.get(k) for k in ("speedup", "wall_s", "healthy", "problems", "exit_codes")}
+        metrics["run"] = {k: record.get(k) for k in ("clock", "speedup", "speedup_reached", "wall_s", "healthy",
+                                                     "problems", "exit_codes")}
         metrics["truth"] = result.counters.get("truth", "sitl")
         if metrics["setpoints_nan"] or metrics["setpoints_out_of_limits"]:
             problems.append("NaN or out-of-limit setpoints in the logs")
@@ -150,16 +158,36 @@ def _out_dir(args, name: str) -> str:
     return f"./mpf-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+def _run_speedup(asked, wall_clock: bool):
+    """The speed-up of a MAVLink run: a ceiling under lockstep (None: max); a wall-clock run needs a number."""
+    if wall_clock and asked is None:
+        return 8.0
+    return asked
+
+
+def _clock_words(speedup, wall_clock: bool) -> str:
+    if wall_clock:
+        return f"on the wall clock at {speedup:g}x (no lockstep: a machine that cannot keep up is reported)"
+    return "in lockstep " + ("as fast as the machine allows" if speedup is None else f"at {speedup:g}x at most")
+
+
+def _say_ran(record: dict) -> None:
+    reached = record.get("speedup_reached")
+    print(f"ran in {record['wall_s']:.0f} s wall" + (f" ({reached}x real time)" if reached else ""))
+
+
 def cmd_demo(args) -> int:
     from .launch import run_loopback
     from .scenario import load_scenario
 
     scn = load_scenario("paper-dob3")
     out = _out_dir(args, "demo")
+    speedup = _run_speedup(args.speedup, args.wall_clock)
     print(f"paper-dob3 (section 4.1, observer law (17)): the target and three vehicles in the SITL, one node per "
-          f"vehicle, MAVLink on 127.0.0.1; {args.duration:.0f} s simulated at {args.speedup:g}x")
-    record = run_loopback(scn, out, speedup=args.speedup, duration_s=args.duration, progress=not args.no_progress)
-    print(f"ran in {record['wall_s']:.0f} s wall")
+          f"vehicle, MAVLink on 127.0.0.1; {args.duration:.0f} s simulated, {_clock_words(speedup, args.wall_clock)}")
+    record = run_loopback(scn, out, speedup=speedup, duration_s=args.duration, progress=not args.no_progress,
+                          lockstep=not args.wall_clock)
+    _say_ran(record)
     return _finish(out, record, args)
 
 
@@ -194,9 +222,12 @@ def cmd_run(args) -> int:
         codes = {nm: p.returncode for nm, p in fl.procs.items()}
         return 0 if all(c == 0 for c in codes.values()) else 1
     out = _out_dir(args, scn.name)
-    speedup = args.speedup or scn.speedup or 8.0
-    record = run_loopback(scn, out, speedup=speedup, duration_s=duration, progress=not args.no_progress)
-    print(f"ran in {record['wall_s']:.0f} s wall")
+    speedup = _run_speedup(args.speedup if args.speedup is not None else scn.speedup, args.wall_clock)
+    print(f"{scn.name}: {len(scn.vehicles)} vehicles and the target in the SITL, one node per vehicle, MAVLink on "
+          f"127.0.0.1; {duration:.0f} s simulated, {_clock_words(speedup, args.wall_clock)}")
+    record = run_loopback(scn, out, speedup=speedup, duration_s=duration, progress=not args.no_progress,
+                          lockstep=not args.wall_clock)
+    _say_ran(record)
     return _finish(out, record, args)
 
 
@@ -251,22 +282,28 @@ def cmd_faults(args) -> int:
     if args.in_process:
         results = faults.run_matrix_in_process(names, workers=args.workers, json_path=args.json, progress=say)
     else:
-        results = faults.run_matrix(names, speedup=args.speedup, json_path=args.json, keep_dir=args.keep,
-                                    progress=say)
+        results = faults.run_matrix(names, speedup=_run_speedup(args.speedup, args.wall_clock), json_path=args.json,
+                                    keep_dir=args.keep, progress=say, lockstep=not args.wall_clock)
     print(faults.table(results))
     return 0 if all(r["pass"] for r in results) else 1
 
 
 def cmd_sitl(args) -> int:
-    """The SITL vehicles and target of a fleet file, on UDP ports from --port (what `mpf-sitl` is for one)."""
+    """The SITL vehicles and target of a fleet file, on UDP ports from --port (what `mpf-sitl` is for one).
+
+    ``--lockstep``: simulation time advances in ticks answered by every node (``sitl/lockstep.py``),
+    with the nodes' mesh (``--hub-port``) and the links' faults (``--faults``) simulated here."""
     import signal
 
+    from sitl.events import EventSchedule, parse_event
     from sitl.server import SitlServer, signing_key
 
     from .loopback import sitl_endpoints
     from .scenario import load_scenario
 
     scn = load_scenario(args.scenario)
+    if not args.lockstep and (args.speedup is None or args.hub_port is not None or args.faults or args.expect_node):
+        raise MpfError("--speedup max, --hub-port, --faults and --expect-node need --lockstep")
     eps = sitl_endpoints(scn, args.port, args.bind, tuple(args.out), signing_key(args.key) if args.key else None)
     if args.only:
         try:
@@ -276,40 +313,83 @@ def cmd_sitl(args) -> int:
         if not only <= {ep.sysid for ep in eps}:
             raise MpfError(f"--only: no such vehicle or target in the fleet file: {sorted(only - {e.sysid for e in eps})}")
         eps = [ep for ep in eps if ep.sysid in only]
-    server = SitlServer(eps, speedup=args.speedup)
+    events = EventSchedule([parse_event(e) for e in args.event], {ep.sysid: ep.entity for ep in eps})
+    if args.lockstep:
+        from sitl.lockstep import LockstepHub, LockstepServer
+
+        hub = LockstepHub(args.hub_port, args.bind) if args.hub_port is not None else None
+        server = LockstepServer(eps, dt_s=args.tick, speedup=args.speedup, wait_s=args.wait, hub=hub,
+                                faults=_read_faults(args.faults) if args.faults else None, expect=args.expect_node,
+                                clock_path=os.path.join(args.log_dir, "clock") if args.log_dir else None,
+                                say=lambda s: print(s, flush=True))
+    else:
+        server = SitlServer(eps, speedup=args.speedup)
     try:
+        if args.log_dir:
+            os.makedirs(args.log_dir, exist_ok=True)
         server.open()
     except OSError as exc:
         raise MpfError(f"cannot open the SITL's UDP ports: {exc}") from None
     for ep in eps:
         kind = "vehicle" if hasattr(ep.entity, "state") else "target "
         print(f"{kind} sysid {ep.sysid:3d} on udp {ep.bind_host}:{ep.port}", flush=True)
+    if args.lockstep and server.hub is not None:
+        print(f"hub on udp {args.bind}:{server.hub.port}", flush=True)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
     truth = TruthLog(os.path.join(args.log_dir, "truth.csv"), eps) if args.log_dir else None
-    from sitl.events import EventSchedule, parse_event
-    try:
-        events = EventSchedule([parse_event(e) for e in args.event], {ep.sysid: ep.entity for ep in eps})
-    except MpfError:
-        server.close()
-        raise
     for e in events.pending:
         print(f"event {e} scheduled", flush=True)
 
-    def on_tick(t_sim):
+    def apply_events(t_sim):
         n = len(events.applied)
         events(t_sim)
         for _, e in events.applied[n:]:
             print(f"t={t_sim:8.1f} s  event {e}", flush=True)
+
+    def on_tick(t_sim):
+        if not args.lockstep:
+            apply_events(t_sim)
         if truth is not None:
             truth(t_sim)
     try:
-        server.run(duration_s=args.duration, on_tick=on_tick, clock_start_unix=args.clock_start)
+        if args.lockstep:
+            server.run(duration_s=args.duration, before_tick=apply_events, on_tick=on_tick)
+        else:
+            server.run(duration_s=args.duration, on_tick=on_tick, clock_start_unix=args.clock_start)
     finally:
         server.close()
         if truth is not None:
             truth.close()
+        status = server.status()
+        if args.log_dir:
+            with open(os.path.join(args.log_dir, "sitl.json"), "w") as fh:
+                json.dump(status, fh, indent=1)
+        print(f"sitl: {_status_line(status)}", flush=True)
     return 0
+
+
+def _status_line(st: dict) -> str:
+    if st["clock"] == "lockstep":
+        missed = {k: v for k, v in st["timeouts"].items() if v}
+        return (f"lockstep, {st['t_sim_s']:.1f} s simulated in {st['ticks']} ticks, {st['wall_s']:.1f} s wall "
+                f"({st['speedup_reached']}x, {st['speedup_possible']}x without the ceiling); ticks that went on "
+                f"without a node: {missed or 'none'}")
+    return (f"wall clock at {st['speedup']:g}x, {st['t_sim_s']:.1f} s simulated; late loop turns {st['late_ticks']} "
+            f"of {st['ticks']} (longest gap {st['max_gap_s']:.2f} s simulated)")
+
+
+def _read_faults(path: str) -> dict:
+    """``{"vehicle:2": {"loss": 0.3, ...}, ...}`` (JSON, simulated seconds) as Faults."""
+    from sitl.network import faults_from_dict
+
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise MpfError(f"--faults {path}: {exc}") from None
+    if not isinstance(d, dict):
+        raise MpfError(f"--faults {path}: a JSON object of link -> faults")
+    return {k: faults_from_dict(v, f"{path}: {k}") for k, v in d.items()}
 
 
 class TruthLog:
@@ -404,7 +484,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
     d = sub.add_parser("demo", help="the paper's section 4.1 mission over MAVLink: SITL, nodes, metrics, plots")
     d.add_argument("--out", metavar="DIR", help="where everything goes (default ./mpf-demo-<timestamp>)")
-    d.add_argument("--speedup", type=_positive_float, default=8.0, help="simulated s per wall s (default 8)")
+    d.add_argument("--speedup", type=_speedup, default=None,
+                   help="the most simulated s per wall s (default max: as fast as the machine allows, in lockstep)")
+    d.add_argument("--wall-clock", action="store_true",
+                   help="no lockstep: every process on the wall clock at --speedup (a starved run is reported)")
     d.add_argument("--duration", type=_positive_float, default=900.0, metavar="S", help="simulated s (900)")
     d.add_argument("--no-progress", action="store_true")
     d.add_argument("--json", action="store_true", help="also print the metrics as one JSON line")
@@ -412,7 +495,10 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a fleet file: SITL vehicles over loopback, or nodes for real ones")
     r.add_argument("fleet", metavar="FLEET.toml")
     r.add_argument("--out", metavar="DIR")
-    r.add_argument("--speedup", type=_positive_float, help="simulated s per wall s (default: the file's, else 8)")
+    r.add_argument("--speedup", type=_speedup,
+                   help="the most simulated s per wall s, or max (default: the file's, else max)")
+    r.add_argument("--wall-clock", action="store_true",
+                   help="no lockstep: every process on the wall clock at --speedup (a starved run is reported)")
     r.add_argument("--duration", type=_positive_float, metavar="S")
     r.add_argument("--print-commands", action="store_true",
                    help="print the per-vehicle mpf-outer commands for a distributed deployment")
@@ -436,7 +522,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run the rows in-process on a simulated network (fleet/memfleet.py): minutes, not tens")
     fa.add_argument("--workers", type=int, default=2, help="in-process rows at a time (default 2)")
     fa.add_argument("--rows", help="comma-separated row names (default: all)")
-    fa.add_argument("--speedup", type=_positive_float, default=8.0)
+    fa.add_argument("--speedup", type=_speedup, default=None, help="ceiling (default max, in lockstep)")
+    fa.add_argument("--wall-clock", action="store_true", help="no lockstep: relays and processes on the wall clock")
     fa.add_argument("--json", metavar="FILE")
     fa.add_argument("--keep", metavar="DIR", help="keep each row's run directory under DIR")
     fa.set_defaults(func=cmd_faults)
@@ -444,17 +531,30 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("scenario")
     st.add_argument("--port", type=_port, default=5760, help="first vehicle's UDP port; the target after the last")
     st.add_argument("--bind", default="127.0.0.1")
-    st.add_argument("--speedup", type=_positive_float, default=1.0)
+    st.add_argument("--speedup", type=_speedup, default=1.0,
+                    help="simulated s per wall s (default 1); with --lockstep a ceiling, or 'max'")
     st.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S simulated seconds")
     st.add_argument("--out", type=_hostport, action="append", default=[], metavar="HOST:PORT",
                     help="also stream every vehicle's and the target's messages to HOST:PORT (e.g. a hub)")
     st.add_argument("--key", metavar="PASSPHRASE", help="MAVLink 2 signing passphrase")
-    st.add_argument("--log-dir", metavar="DIR", help="write DIR/truth.csv: the vehicles' and target's true states")
+    st.add_argument("--log-dir", metavar="DIR", help="write DIR/truth.csv (true states), DIR/sitl.json (the clock's "
+                                                     "record) and, with --lockstep, DIR/clock (its time, live)")
     st.add_argument("--only", metavar="ID,ID", help="run only these vehicles / the target (system ids)")
     st.add_argument("--clock-start", type=float, metavar="UNIX_S",
                     help="simulation time 0 at this wall-clock time (SITL processes on one host share a clock)")
     st.add_argument("--event", action="append", default=[], metavar="KIND:ID[:ARG]@T",
                     help="a scheduled fault (repeatable): reboot:ID@T, mode:ID:HOLD@T, outlier:ID:DN,DE@T")
+    ls = st.add_argument_group("lockstep (sitl/lockstep.py): the nodes run mpf-outer --lockstep")
+    ls.add_argument("--lockstep", action="store_true", help="advance in ticks that every node answers")
+    ls.add_argument("--tick", type=_positive_float, default=0.025, metavar="S", help="tick (default 0.025 s)")
+    ls.add_argument("--wait", type=_positive_float, default=2.0, metavar="S",
+                    help="wall seconds a tick waits for a node before going on without it (default 2)")
+    ls.add_argument("--hub-port", type=_port, default=None, metavar="P",
+                    help="the nodes' mesh: a hub on this UDP port, on the lockstep clock")
+    ls.add_argument("--faults", metavar="FILE.json", help="link faults in simulated seconds, "
+                                                         '{"vehicle:2": {"loss": 0.3}, "mesh": {...}}')
+    ls.add_argument("--expect-node", type=_expect_node, action="append", default=[], metavar="ID@T",
+                    help="at T, hold until a node of vehicle ID answers again (a restart; repeatable)")
     st.set_defaults(func=cmd_sitl)
     hb = sub.add_parser("hub", help="a MAVLink UDP hub: every datagram to every other peer")
     hb.add_argument("--port", type=_port, default=14600)

@@ -130,13 +130,14 @@ def run_row_in_process(row: Row, scenario: str = "paper-dob3") -> dict:
     return verdict
 
 
-def run_row(row: Row, out_dir, speedup: float = 8.0, scenario: str = "paper-dob3") -> dict:
+def run_row(row: Row, out_dir, speedup: float | None = None, scenario: str = "paper-dob3",
+            lockstep: bool = True) -> dict:
     from .launch import run_loopback
     from .report import load_run
 
     scn = row_scenario(row, scenario)
     record = run_loopback(scn, out_dir, speedup=speedup, duration_s=DURATION_S, progress=False, faults=row.faults,
-                          events=row.events, node_restarts=row.node_restarts)
+                          events=row.events, node_restarts=row.node_restarts, lockstep=lockstep)
     try:
         verdict = judge(load_run(out_dir), row)
     except MpfError as exc:                  # a row whose run left no usable logs fails; the matrix goes on
@@ -145,6 +146,9 @@ def run_row(row: Row, out_dir, speedup: float = 8.0, scenario: str = "paper-dob3
     verdict["healthy_run"] = record["healthy"]
     verdict["pass"] = verdict["pass"] and record["healthy"]
     verdict["relays"] = record.get("relays", [])
+    verdict["clock"] = record["clock"]
+    verdict["speedup_reached"] = record.get("speedup_reached")
+    verdict["problems"] = record["problems"]
     return verdict
 
 
@@ -183,15 +187,19 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run_matrix(names=None, speedup: float = 8.0, json_path=None, keep_dir=None, progress=print) -> list[dict]:
+def run_matrix(names=None, speedup: float | None = None, json_path=None, keep_dir=None, progress=print,
+               lockstep: bool = True) -> list[dict]:
     rows = [r for r in matrix() if names is None or r.name in names]
     results = []
     with tempfile.TemporaryDirectory(prefix="mpf-faults-") as tmp:
         base = Path(keep_dir or tmp)
         for k, row in enumerate(rows):
             progress(f"[{k + 1}/{len(rows)}] {row.name} ...")
-            results.append(run_row(row, base / f"row{k:02d}", speedup))
-            progress(f"      {'pass' if results[-1]['pass'] else 'FAIL'}")
+            results.append(run_row(row, base / f"row{k:02d}", speedup, lockstep=lockstep))
+            r = results[-1]
+            progress(f"      {'pass' if r['pass'] else 'FAIL'} (err p95 {r['mpf_error_p95_m']:.2f} m, gamma p95 "
+                     f"{r['gamma_disagreement_p95_m']:.2f} m; {r['clock']} at {r['speedup_reached']}x)"
+                     + "".join(f"\n      PROBLEM: {p}" for p in r["problems"]))
     if json_path:
         Path(json_path).write_text(json.dumps(results, indent=2))
     return results

@@ -170,18 +170,139 @@ def replace_seed(f, seed: int):
     return replace(f, seed=seed)
 
 
-def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, progress: bool = True,
-                 faults: dict | None = None, events=(), node_restarts=()) -> dict:
-    """Run ``scn`` over MAVLink on 127.0.0.1 into ``out_dir``; returns the run record (``run.json``).
+class _Clock:
+    """The run's simulation time as the launcher sees it: a lockstep SITL's clock file, or the wall clock."""
 
-    ``faults`` makes links lossy through :class:`fleet.relay.FaultRelay` s, in simulated seconds from the
-    mission's start: ``{"target": Faults(loss=0.3), "mesh:2": Faults(blackouts=((300, 360),))}``;
-    ``events`` are the SITL's (``sitl.events``: ``"reboot:2@200"``, ...) and ``node_restarts``
-    ``(vehicle id, t_kill, t_start)``: that node is killed (SIGKILL, not a word) and started again."""
+    def __init__(self, out: Path, lockstep: bool, speedup):
+        self.path, self.lockstep, self.speedup = str(out / "clock"), lockstep, speedup
+        self.t0 = None
+
+    def start(self) -> None:
+        self.t0 = time.monotonic()
+
+    def now(self) -> tuple[float, bool]:
+        """(simulation time, holding for a node to start); 0 before the first tick."""
+        if not self.lockstep:
+            return (time.monotonic() - self.t0) * self.speedup, False
+        from sitl.lockstep import read_clock
+        c = read_clock(self.path)
+        return (0.0, False) if c is None else (c[1], c[2])
+
+
+def _start_processes(fl: Fleet, scn: Scenario, fleet_file: Path, base: int, hub: int, *, lockstep: bool, speedup,
+                     duration_s: float, faults, events, node_restarts) -> tuple[dict, list]:
+    """The SITL (and in a wall-clock run the hub and the fault relays) and the nodes; returns the nodes'
+    command lines (to restart one) and the relays."""
+    out, n = fl.out, len(scn.vehicles)
+    common = ["--log-dir", str(out)]
+    if lockstep:
+        sitl_args = ["--lockstep", "--hub-port", str(hub), "--speedup", "max" if speedup is None else str(speedup),
+                     "--duration", str(duration_s + 5.0),
+                     *[f"--expect-node={vid}@{t_start:g}" for vid, _, t_start in node_restarts]]
+        if faults:
+            (out / "faults.json").write_text(json.dumps({k: _faults_json(f) for k, f in faults.items()}, indent=1))
+            sitl_args += ["--faults", str(out / "faults.json")]
+        flags, relays = {}, []
+        node_clock = ["--lockstep", "--duration", str(duration_s + 10.0)]
+    else:
+        fl.start("hub", ["-m", "fleet.cli", "hub", "--port", str(hub)])
+        fl.wait_for_line("hub", "hub on udp")
+        sitl_args = ["--speedup", str(speedup), "--duration", str(duration_s + 30.0 * speedup),
+                     "--out", f"127.0.0.1:{hub}"]
+        flags, relays = _fault_relays(scn, faults, base, hub, speedup)
+        node_clock = ["--speedup", str(speedup), "--duration", str(duration_s + 60.0 * speedup)]
+    node_args = {v.id: ["-m", "mpf_outer.run", "run", "--fleet", str(fleet_file), "--vehicle", str(v.id),
+                        *node_clock, *common, *flags.get(v.id, [])] for v in scn.vehicles}
+    sitl_cmd = ["-m", "fleet.cli", "sitl", str(fleet_file), "--port", str(base), *sitl_args, *common,
+                *[f"--event={e}" for e in events]]
+    if lockstep:
+        # the SITL first: it holds simulation time at 0 until every node has said hello
+        fl.start("sitl", sitl_cmd)
+        fl.wait_for_line("sitl", "sysid", count=n + 1)
+    for v in scn.vehicles:
+        fl.start(f"node{v.id}", node_args[v.id])
+    for v in scn.vehicles:
+        fl.wait_for_line(f"node{v.id}", "mpf-outer: vehicle")
+    if not lockstep:
+        # the nodes first (they wait for their autopilots), then the SITL: simulation time 0 is the
+        # mission's start for target and vehicles alike, as in the in-process simulation
+        fl.start("sitl", sitl_cmd)
+        fl.wait_for_line("sitl", "sysid", count=n + 1)
+        for _, _, relay in relays:           # fault windows count from the mission's start
+            relay.restart_clock()
+    return node_args, relays
+
+
+def _faults_json(f) -> dict:
+    d = dict(vars(f))
+    d["blackouts"] = [list(w) for w in f.blackouts]
+    return d
+
+
+def _watch(fl: Fleet, scn: Scenario, clock: _Clock, node_args: dict, duration_s: float, node_restarts,
+           progress: bool, record: dict, label: str) -> None:
+    """Until the mission's end: the progress bar, the scheduled node kills and restarts, and a process
+    that exits early (a problem in ``record``)."""
     from tqdm import tqdm
 
+    tty = sys.stderr.isatty()
+    bar = tqdm(total=int(duration_s), unit="sim s", disable=not (progress and tty), mininterval=0.5, desc=label,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} sim s [{elapsed}<{remaining}]")
+    next_line = 0.0                          # without a terminal: a line every tenth of the run
+    kills = sorted((t_k, vid) for vid, t_k, _ in node_restarts)
+    starts = sorted((t_s, vid) for vid, _, t_s in node_restarts)
+    down: set = set()                        # nodes killed on purpose, not yet started again
+    names = [f"node{v.id}" for v in scn.vehicles] + ["sitl"] + (["hub"] if "hub" in fl.procs else [])
+    clock.start()
+    while True:
+        t, holding = clock.now()
+        if t >= duration_s:
+            break
+        while kills and kills[0][0] <= t:
+            vid = kills.pop(0)[1]
+            fl.procs[f"node{vid}"].kill()
+            fl.procs[f"node{vid}"].wait()
+            down.add(f"node{vid}")
+        while starts and (starts[0][0] <= t or holding and starts[0][0] <= t + 1.0):
+            vid = starts.pop(0)[1]
+            fl.start(f"node{vid}", node_args[vid])
+            down.discard(f"node{vid}")
+        bar.n = min(int(t), int(duration_s))
+        bar.refresh()
+        if progress and not tty and bar.n >= next_line:
+            print(f"  {bar.n:5d} / {int(duration_s)} sim s", file=sys.stderr, flush=True)
+            next_line += duration_s / 10.0
+        gone = [nm for nm in names if nm not in down and fl.procs[nm].poll() is not None]
+        if gone:
+            record["problems"].append(f"stopped early: {', '.join(gone)} exited")
+            break
+        time.sleep(0.25 if not (kills or starts) else 0.02)
+    bar.n = bar.total if not record["problems"] else bar.n
+    bar.close()
+
+
+def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress: bool = True,
+                 faults: dict | None = None, events=(), node_restarts=(), lockstep: bool = True) -> dict:
+    """Run ``scn`` over MAVLink on 127.0.0.1 into ``out_dir``; returns the run record (``run.json``).
+
+    ``lockstep`` (the default): the SITL owns simulation time and steps in lockstep with the nodes
+    (``sitl/lockstep.py``), ``speedup`` is a ceiling (None: as fast as the machine allows), and the nodes'
+    mesh and the links' faults are simulated inside the SITL on its clock. Otherwise everything runs on the
+    wall clock at ``speedup``, with a hub process and UDP fault relays, and a run that falls behind is
+    reported unhealthy (``fleet.health``).
+
+    ``faults`` makes links lossy, in simulated seconds from the mission's start: ``{"target": Faults(loss=0.3),
+    "mesh:2": Faults(blackouts=((300, 360),))}``; ``events`` are the SITL's (``sitl.events``: ``"reboot:2@200"``,
+    ...) and ``node_restarts`` ``(vehicle id, t_kill, t_start)``: that node is killed (SIGKILL, not a word)
+    and started again (under lockstep the simulation holds at ``t_start`` until it answers)."""
+    from .health import clock_health
+
+    if not lockstep and speedup is None:
+        raise MpfError("--speedup max needs lockstep: a wall-clock run must be given its speed-up")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for stale in ("clock", "sitl.json", *[f"node{v.id}.json" for v in scn.vehicles]):
+        (out / stale).unlink(missing_ok=True)
     n = len(scn.vehicles)
     base, hub = free_udp_block(n + 1), free_udp_block(1)
     fleet_file = out / "fleet.toml"
@@ -189,62 +310,17 @@ def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, p
     fl = Fleet(out)
     relays: list = []
     t_wall0 = time.monotonic()
-    record = {"scenario": scn.name, "speedup": speedup, "duration_s": duration_s, "epoch_s": EPOCH_S,
-              "vehicles": [v.id for v in scn.vehicles], "exit_codes": {}, "healthy": False, "problems": []}
+    record = {"scenario": scn.name, "clock": "lockstep" if lockstep else "wall",
+              "speedup": "max" if speedup is None else speedup, "duration_s": duration_s, "epoch_s": EPOCH_S,
+              "vehicles": [v.id for v in scn.vehicles], "node_restarts": [list(r) for r in node_restarts],
+              "exit_codes": {}, "healthy": False, "problems": []}
+    label = f"{scn.name} {'lockstep' if lockstep else 'wall clock'} x{'max' if speedup is None else f'{speedup:g}'}"
     try:
-        fl.start("hub", ["-m", "fleet.cli", "hub", "--port", str(hub)])
-        fl.wait_for_line("hub", "hub on udp")
-        # the nodes first (they wait for their autopilots), then the SITL: simulation time 0 is the
-        # mission's start for target and vehicles alike, as in the in-process simulation; the run
-        # ends when the launcher stops the nodes (SIGTERM: each sends one zero setpoint)
-        flags, relays = _fault_relays(scn, faults, base, hub, speedup)
-        node_args = {v.id: ["-m", "mpf_outer.run", "run", "--fleet", str(fleet_file), "--vehicle", str(v.id),
-                            "--speedup", str(speedup), "--duration", str(duration_s + 60.0 * speedup),
-                            "--log-dir", str(out), *flags.get(v.id, [])] for v in scn.vehicles}
-        for v in scn.vehicles:
-            fl.start(f"node{v.id}", node_args[v.id])
-        for v in scn.vehicles:
-            fl.wait_for_line(f"node{v.id}", "mpf-outer: vehicle")
-        fl.start("sitl", ["-m", "fleet.cli", "sitl", str(fleet_file), "--port", str(base), "--speedup", str(speedup),
-                          "--duration", str(duration_s + 30.0 * speedup), "--out", f"127.0.0.1:{hub}",
-                          "--log-dir", str(out), *[f"--event={e}" for e in events]])
-        fl.wait_for_line("sitl", "sysid", count=n + 1)
-        for _, _, relay in relays:           # fault windows count from the mission's start
-            relay.restart_clock()
-        nodes = [f"node{v.id}" for v in scn.vehicles]
-        tty = sys.stderr.isatty()
-        bar = tqdm(total=int(duration_s), unit="sim s", disable=not (progress and tty), mininterval=0.5,
-                   desc=f"{scn.name} x{speedup:g}",
-                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} sim s [{elapsed}<{remaining}]")
-        next_line = 0.0                      # without a terminal: a line every tenth of the run
-        t_sim0 = time.monotonic()
-        end = t_sim0 + duration_s / speedup
-        kills = sorted((t_k, vid) for vid, t_k, _ in node_restarts)
-        starts = sorted((t_s, vid) for vid, _, t_s in node_restarts)
-        down: set = set()                    # nodes killed on purpose, not yet started again
-        while time.monotonic() < end:
-            t_mission = (time.monotonic() - t_sim0) * speedup
-            while kills and kills[0][0] <= t_mission:
-                vid = kills.pop(0)[1]
-                fl.procs[f"node{vid}"].kill()
-                fl.procs[f"node{vid}"].wait()
-                down.add(f"node{vid}")
-            while starts and starts[0][0] <= t_mission:
-                vid = starts.pop(0)[1]
-                fl.start(f"node{vid}", node_args[vid])
-                down.discard(f"node{vid}")
-            bar.n = min(int((time.monotonic() - t_sim0) * speedup), int(duration_s))
-            bar.refresh()
-            if progress and not tty and bar.n >= next_line:
-                print(f"  {bar.n:5d} / {int(duration_s)} sim s", file=sys.stderr, flush=True)
-                next_line += duration_s / 10.0
-            gone = [nm for nm in nodes + ["sitl", "hub"] if nm not in down and fl.procs[nm].poll() is not None]
-            if gone:
-                record["problems"].append(f"stopped early: {', '.join(gone)} exited")
-                break
-            time.sleep(0.25 if not (kills or starts) else 0.02)
-        bar.n = bar.total if not record["problems"] else bar.n
-        bar.close()
+        node_args, relays = _start_processes(fl, scn, fleet_file, base, hub, lockstep=lockstep, speedup=speedup,
+                                             duration_s=duration_s, faults=faults, events=events,
+                                             node_restarts=node_restarts)
+        _watch(fl, scn, _Clock(out, lockstep, speedup), node_args, duration_s, node_restarts, progress, record,
+               label)
     finally:
         fl.stop([nm for nm in fl.procs if nm.startswith("node")])   # first: their zero setpoints reach the SITL
         fl.stop()
@@ -261,6 +337,10 @@ def run_loopback(scn: Scenario, out_dir, *, speedup: float, duration_s: float, p
             record["problems"].append(f"node {v.id} exited with {rc} (see node{v.id}.log)")
         if "engaged: " not in log:
             record["problems"].append(f"vehicle {v.id} never engaged (see node{v.id}.log)")
+    record["clock_health"], clock_problems = clock_health(out, record)
+    record["speedup_reached"] = record["clock_health"].get("speedup_reached",
+                                                           record["clock_health"].get("speedup_sustained"))
+    record["problems"] += clock_problems
     record["healthy"] = not record["problems"]
     (out / "run.json").write_text(json.dumps(record, indent=2))
     return record

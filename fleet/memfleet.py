@@ -11,7 +11,7 @@ in-memory network shaped like the loopback one:
   neighbour value and every vehicle's position to the other nodes.
 
 Each direction of each link carries a :class:`fleet.relay.Faults` drawn by the
-relay's own code (``fleet.relay._Direction``), with the same keys as the
+relay's own code (``sitl.network.FaultDirection``), with the same keys as the
 MAVLink matrix (``"vehicle"``, ``"target:2"``, ``"mesh"`` ...), so a row means
 the same fault in both. On top: SITL events (``sitl.events``: reboot, operator
 mode, target outlier) and node restarts ``(vehicle id, t_kill, t_start)`` (the
@@ -36,10 +36,10 @@ from mpf_outer import law
 from mpf_outer.errors import MpfError
 from mpf_outer.geometry import rotation
 from sitl.events import EventSchedule, parse_event
+from sitl.network import FaultDirection, Faults
 
 from .loopback import sitl_endpoints
 from .nodes import node_for
-from .relay import Faults, _Direction
 from .scenario import Scenario
 
 KINDS = ("vehicle", "target", "mesh")
@@ -107,7 +107,7 @@ class MemFleet:
             for kind in KINDS:
                 f = _faults_for(faults, kind, vid)
                 if f is not None:
-                    self.links[(kind, vid)] = (_Direction(f), _Direction(replace(f, seed=f.seed + 1000 + vid)))
+                    self.links[(kind, vid)] = (FaultDirection(f), FaultDirection(replace(f, seed=f.seed + 1000 + vid)))
         self._queue: list = []
         self._seq = itertools.count()
         self.t = 0.0

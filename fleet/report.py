@@ -82,6 +82,7 @@ def load_run(run_dir) -> SimResult:
             min(float(np.nanmin(n["t_fleet_s"])) for n in nodes.values())
     t0 = max(float(np.nanmin(n["t_fleet_s"])) for n in nodes.values())
     t1 = min(float(np.nanmax(n["t_fleet_s"])) for n in nodes.values())
+    t1 = min(t1, epoch + scn.duration_s + 0.5 * GRID_S)     # the mission, not the seconds it took to stop
     if not t1 > t0 + 10 * GRID_S:
         raise ConfigError(f"{run_dir}: the nodes' logs do not overlap in fleet time")
     grid_f = np.arange(math.ceil(t0 / GRID_S) * GRID_S, t1, GRID_S)
@@ -152,7 +153,8 @@ def load_run(run_dir) -> SimResult:
             nose = pos[k, i] + np.array([c * eps[0] - s * eps[1], s * eps[0] + c * eps[1]])
             err[k, i] = float(np.hypot(*(nose - p_d)))
         lim = spec.controller.limits
-        cmd_v, cmd_r = n["speed_cmd_ms"], n["yaw_rate_cmd_rads"]
+        mission = tn <= t1
+        cmd_v, cmd_r = n["speed_cmd_ms"][mission], n["yaw_rate_cmd_rads"][mission]
         setpoints += len(cmd_v)
         finite = np.isfinite(cmd_v) & np.isfinite(cmd_r)
         nans += int((~finite).sum())

@@ -29,6 +29,28 @@ def positive(text: str) -> float:
     return v
 
 
+def speedup(text: str) -> float | None:
+    """A speed-up: a finite number > 0, or ``max`` (None: as fast as the machine allows, lockstep only)."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        return positive(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'max', got {text!r}") from None
+
+
+def expect_node(text: str) -> tuple[int, float]:
+    """``ID@T``: a vehicle's system id and a simulation time in seconds >= 0."""
+    vid, at, t = text.partition("@")
+    try:
+        v, s = int(vid), float(t)
+    except ValueError:
+        v, s = -1, -1.0
+    if not at or not 1 <= v <= 255 or not (math.isfinite(s) and s >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected ID@T (a system id and seconds), got {text!r}")
+    return v, s
+
+
 def udp_port(text: str) -> int:
     """0..65535 (0: any free port)."""
     if not text.isdigit() or not 0 <= int(text) < 65536:
@@ -44,4 +66,4 @@ def hostport(text: str) -> tuple:
     return host, int(port)
 
 
-__all__ = ["floats", "positive", "udp_port", "hostport"]
+__all__ = ["floats", "positive", "speedup", "expect_node", "udp_port", "hostport"]

@@ -69,6 +69,8 @@ NEIGHBOUR_GRACE_PERIODS = 3.0   # waiting for a position: listen this many neigh
 CLOCK_GATE_S = 2.0              # a pose whose time_boot_ms is this far off the autopilot's clock is dropped...
 CLOCK_CONFIRM = 5               # ...unless this many in a row agree on a new clock: a reboot (or a clock change)
 DEADLOCK_S = 10.0               # stopped for separation this long: the higher system id turns away
+LATE_STEP_PERIODS = 0.75        # a control step this many periods after its grid instant is late...
+STALE_POSE_PERIODS = 2.0        # ...and one on a pose older than this many periods
 
 
 class StampMapper:
@@ -174,6 +176,9 @@ class NodeStats:
     separation_steps: int = 0              # control steps slowed or stopped for separation
     ignored_setpoint_reports: int = 0
     autopilot_restarts: int = 0            # its time_boot_ms went back
+    control_steps: int = 0
+    late_steps: int = 0                    # taken > 3/4 period after their grid instant, or on a pose > 2 periods old
+    engaged_s: float = 0.0                 # node time spent engaged
 
 
 @dataclass
@@ -572,6 +577,11 @@ class NodeCore:
         g = self._next_ctrl
         if (self._pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period:
             new_pose = self._pose_new
+            self.stats.control_steps += 1
+            if t - g > LATE_STEP_PERIODS * period or t - self.pose[0] > STALE_POSE_PERIODS * period:
+                self.stats.late_steps += 1       # a starved loop (wall clock): the run is not the controller's
+            if self._last_ctrl > -math.inf:
+                self.stats.engaged_s += min(t - self._last_ctrl, 2.0 * period)
             lock = max(-0.1 * period, min(0.1 * period, 0.5 * (t - g))) if new_pose else 0.0
             self._pose_new = False
             self._last_ctrl = t

@@ -3,7 +3,7 @@
     mpf-outer run --fleet FLEET.toml --vehicle ID [--connect URL] [--target-connect URL] [--mesh URL]
     mpf-outer run --connect URL --sysid 1 --target-sysid 100 --origin LAT,LON,ALT
                   [--radius 25] [--phase-deg 0] [--law observer]
-    common:       [--profile auto] [--auto-engage] [--speedup X] [--duration S] [--key PASSPHRASE]
+    common:       [--profile auto] [--auto-engage] [--speedup X | --lockstep] [--duration S] [--key PASSPHRASE]
                   [--log-dir DIR] [--dry-run] [--baud 57600]
 
 The first form is the node of one vehicle of a fleet file (the schema of
@@ -22,7 +22,10 @@ Links, each owned by the one thread that reads and writes them all:
   positions come in for the separation failsafe.
 
 Clock: monotonic time times ``--speedup`` (give the SITL's speed-up so the
-node runs in simulation time); 1 on hardware.
+node runs in simulation time); 1 on hardware. With ``--lockstep`` the node has
+no clock of its own: it steps on each tick of a lockstep SITL's clock and
+answers it (``mpf_outer/lockstep.py``), so a slow machine makes the run slower,
+never different.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import time
 
 from .cliargs import floats as _floats
 from .cliargs import positive as _positive
+from . import lockstep
 from .errors import ConfigError, MpfError
 
 CSV_FIELDS = ("t_s", "t_fleet_s", "state", "mode", "speed_cmd_ms", "yaw_rate_cmd_rads", "law_speed_ms", "law_yaw_rate_rads",
@@ -102,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--profile", default=None, help="auto (from the heartbeat), ardupilot_rover, ardusub, px4_rover")
     r.add_argument("--auto-engage", action="store_true", help="set GUIDED and arm (default: wait for an operator)")
     r.add_argument("--speedup", type=_positive, default=1.0, help="the SITL's speed-up (node clock), 1 on hardware")
+    r.add_argument("--lockstep", action="store_true",
+                   help="take the node's time from a lockstep SITL's clock (mpf-sitl --lockstep; mpf_outer/lockstep.py)")
     r.add_argument("--duration", type=_positive, default=None, help="stop after S seconds of node time")
     r.add_argument("--key", default=None, help="MAVLink 2 signing passphrase (its SHA-256 is the key)")
     r.add_argument("--log-dir", default=None, metavar="DIR",
@@ -272,6 +278,10 @@ class NodeShell:
         self._n_log = 0
         self.last_service = -math.inf
         self.prefix = ""                     # "[2] " when one process runs several nodes
+        self.log_dir = log_dir
+        self.clock = lockstep.NodeClock()    # under lockstep: the SITL's ticks
+        self._clock_msg = None               # a clock read, not yet acted on
+        self._held: list = []                # under lockstep: what arrived since the last clock
 
     @property
     def fds(self) -> list:
@@ -283,25 +293,66 @@ class NodeShell:
         return len(self.links) + (self.n2k is not None)
 
     def service(self, t: float, t_wake: float | None = None) -> None:
-        node, vid = self.node, self.vid
+        """Everything that has arrived, handled at node time ``t``; then the node's step at ``t``."""
         self.last_service = time.monotonic()
-        poses = node.stats.poses
-        if self.n2k is not None:
-            for fix in self.n2k.fixes(t):
-                node.handle_n2k_fix(fix, t)
+        poses = self.node.stats.poses
+        self._handle_n2k(t)
+        self._handle(self._read(), t)
+        self._step(t, self.node.stats.poses > poses, t_wake)
+
+    def service_lockstep(self) -> bool:
+        """Under lockstep: read every link, and when the SITL's clock has come, handle what arrived
+        before it at the clock's time, step, and ack the tick. False while no new clock has come."""
+        self.last_service = time.monotonic()
+        for link, msg in self._read():
+            if link.role == "vehicle" and lockstep.is_clock(msg, self.vid):
+                self._clock_msg = msg if self.clock.advance(msg) else self._clock_msg
+            else:
+                self._held.append((link, msg))
+        if self._clock_msg is None:
+            return False
+        self._clock_msg = None
+        t = self.clock.t
+        poses = self.node.stats.poses
+        self._handle_n2k(t)
+        held, self._held = self._held, []
+        self._handle(held, t)
+        self._step(t, self.node.stats.poses > poses, None)
+        self.links["vehicle"].conn.mav.send(lockstep.ack_message(self.clock.tick, t))
+        return True
+
+    def say_hello(self) -> None:
+        """Under lockstep, before the first clock: tell the SITL to wait for this node."""
+        self.links["vehicle"].conn.mav.send(lockstep.hello_message())
+
+    def _read(self) -> list:
+        items = []
         for link in self.links.values():
             for msg in link.read():
-                if self.tlog is not None:
+                if self.tlog is not None and msg.get_srcComponent() != lockstep.LOCKSTEP_COMPID:
                     self.tlog.write(msg.get_msgbuf())
-                if link.role != "vehicle" and msg.get_srcSystem() == vid and msg.get_srcComponent() == 1:
-                    continue                 # our own autopilot, heard again through the mesh
-                node.handle(msg, t)
+                items.append((link, msg))
         for link in self.links.values():
             if link.errors and link.errors != link.errors_reported and time.monotonic() - link.t_reported > 10.0:
                 link.errors_reported, link.t_reported = link.errors, time.monotonic()
-                print(f"{self.prefix}t={t:8.1f} s  {link.role} link {link.url}: reads failing "
+                print(f"{self.prefix}{link.role} link {link.url}: reads failing "
                       f"({link.errors} so far): {link.last_error}", file=sys.stderr, flush=True)
-        new_pose = node.stats.poses > poses
+        return items
+
+    def _handle_n2k(self, t: float) -> None:
+        if self.n2k is not None:
+            for fix in self.n2k.fixes(t):
+                self.node.handle_n2k_fix(fix, t)
+
+    def _handle(self, items: list, t: float) -> None:
+        node, vid = self.node, self.vid
+        for link, msg in items:
+            if link.role != "vehicle" and msg.get_srcSystem() == vid and msg.get_srcComponent() == 1:
+                continue                     # our own autopilot, heard again through the mesh
+            node.handle(msg, t)
+
+    def _step(self, t: float, new_pose: bool, t_wake: float | None) -> None:
+        node = self.node
         node.poll(t)
         for m in node.pop_outgoing():
             kind = m.get_type()
@@ -323,7 +374,7 @@ class NodeShell:
             print(f"{self.prefix}t={t:8.1f} s  {node.log[self._n_log]}", flush=True)
             self._n_log += 1
 
-    def close(self, t: float) -> None:
+    def close(self, t: float, lockstep_run: bool = False, wall_s: float | None = None) -> None:
         node = self.node
         try:
             if node.state == "engaged" and self.dry is None:     # one zero setpoint on the way out
@@ -332,6 +383,10 @@ class NodeShell:
                 if self.tlog is not None:
                     self.tlog.write(zero.get_msgbuf())
                 print(f"{self.prefix}stopping: sent one zero setpoint", flush=True)
+            if lockstep_run:                 # the lockstep SITL need not wait for us any more
+                self.links["vehicle"].conn.mav.send(lockstep.bye_message())
+            if self.log_dir:
+                self._write_stats(t, lockstep_run, wall_s)
         finally:
             for link in self.links.values():
                 link.conn.close()
@@ -342,6 +397,25 @@ class NodeShell:
             if self._csv_fh is not None:
                 self._csv_fh.close()
 
+    def _write_stats(self, t: float, lockstep_run: bool, wall_s: float | None) -> None:
+        """``node<id>.json``: the node's counters and its clock, for the launcher's and the report's health checks."""
+        import json
+        path = os.path.join(self.log_dir, f"node{self.vid}.json")
+        runs = []
+        if os.path.exists(path):                 # a restarted node adds its run to the earlier ones'
+            try:
+                runs = json.loads(open(path).read()).get("runs", [])
+            except (OSError, ValueError):
+                runs = []
+        st = self.node.stats
+        runs.append({"clock": "lockstep" if lockstep_run else "wall", "t_end_s": round(t, 3),
+                     "wall_s": None if wall_s is None else round(wall_s, 2),
+                     "control_rate_hz": self.node.config.control_rate_hz,
+                     "control_steps": st.control_steps, "late_steps": st.late_steps,
+                     "engaged_s": round(st.engaged_s, 3), "stats": vars(st).copy()})
+        with open(path, "w") as fh:
+            json.dump({"vehicle": self.vid, "runs": runs}, fh, indent=1)
+
     def summary(self, t: float) -> str:
         node, st = self.node, self.node.stats
         recent = [e for tt, e in node.errors if tt >= t - 100.0]
@@ -351,7 +425,9 @@ class NodeShell:
                 f"{self.prefix}neighbour values {st.neighbour_messages} (rejected {st.neighbour_rejected}), "
                 f"ignored {st.ignored}, bad data {sum(link.bad for link in self.links.values())} "
                 f"(link errors {sum(link.errors for link in self.links.values())}), "
-                f"separation steps {st.separation_steps}")
+                f"separation steps {st.separation_steps}\n"
+                f"{self.prefix}control steps {st.control_steps}, late {st.late_steps}"
+                f"{f' ({100.0 * st.late_steps / st.control_steps:.1f} %)' if st.control_steps else ''}")
 
 
 def _vehicle_ids(text: str | None, scn) -> list:
@@ -401,6 +477,73 @@ def open_shells(args, scn, ids, latency=None) -> list:
     return shells
 
 
+def serve_wall(shells: list, speedup: float, duration_s: float | None, stop: list) -> float:
+    """The nodes' loop on their own clock (monotonic time x ``speedup``) until ``stop`` or ``duration_s``;
+    returns the node time it ended at."""
+    owner = {fd: sh for sh in shells for fd in sh.fds}
+    fds = list(owner)
+    polled = len(fds) < sum(sh.n_links for sh in shells)
+    ready = []
+    mono0 = time.monotonic()
+    t = 0.0
+    while not stop:
+        t = (time.monotonic() - mono0) * speedup
+        if duration_s is not None and t >= duration_s:
+            break
+        # the nodes with a datagram waiting first, then those with something due; every node
+        # at least every 50 ms of wall time
+        ready_shells = [owner[fd] for fd in ready]
+        for sh in dict.fromkeys(ready_shells + [sh for sh in shells if sh.node.next_due <= t or polled
+                                                or time.monotonic() - sh.last_service > 0.05]):
+            sh.service(t)
+        # sleep until a datagram arrives or a node has something due (node time runs `speedup`
+        # times faster than the wall); links without a file descriptor are polled every 5 ms
+        t = (time.monotonic() - mono0) * speedup
+        due = min(sh.node.next_due for sh in shells)
+        wait = min(0.05, max(0.0, (due - t) / speedup))
+        if polled:
+            wait = min(wait, 0.005)
+        if fds:
+            ready, _, _ = select.select(fds, [], [], wait)
+        else:
+            time.sleep(wait)
+    return t
+
+
+HELLO_PERIOD_S = 0.2        # under lockstep, before the first clock: say hello this often (wall time)
+CLOCK_SILENT_S = 10.0       # under lockstep: no clock for this long (wall time) is said once
+
+
+def serve_lockstep(shells: list, duration_s: float | None, stop: list) -> float:
+    """The nodes' loop under lockstep (:mod:`mpf_outer.lockstep`): no clock of their own, each node steps
+    when its SITL's clock comes, and acks it. Returns the node time it ended at."""
+    owner = {fd: sh for sh in shells for fd in sh.fds}
+    fds = list(owner)
+    polled = len(fds) < sum(sh.n_links for sh in shells)
+    last_hello = -math.inf
+    last_clock = time.monotonic()
+    said_silent = False
+    while not stop:
+        ready, _, _ = select.select(fds, [], [], 0.005 if polled else HELLO_PERIOD_S) if fds else ([], [], [])
+        now = time.monotonic()
+        for sh in (shells if polled else dict.fromkeys(owner[fd] for fd in ready)):
+            if sh.service_lockstep():
+                last_clock, said_silent = now, False
+        if now - last_hello >= HELLO_PERIOD_S:
+            last_hello = now
+            for sh in shells:
+                if sh.clock.t is None:
+                    sh.say_hello()
+        if not said_silent and now - last_clock > CLOCK_SILENT_S:
+            said_silent = True
+            print(f"lockstep: no clock from the SITL for {CLOCK_SILENT_S:.0f} s; waiting (is it running with "
+                  f"--lockstep?)", file=sys.stderr, flush=True)
+        if duration_s is not None and all(sh.clock.t is not None and sh.clock.t >= duration_s for sh in shells):
+            break
+    ts = [sh.clock.t for sh in shells if sh.clock.t is not None]
+    return max(ts) if ts else 0.0
+
+
 def run(args) -> int:
     os.environ["MAVLINK20"] = "1"
     scn, _ = _scenario(args)
@@ -409,42 +552,24 @@ def run(args) -> int:
         raise ConfigError("--vehicle: the fleet has several vehicles; give an id, a list, or 'all'")
     if args.connect and len(ids) > 1:
         raise ConfigError("--connect names one vehicle's link; several nodes take theirs from the fleet file")
+    if args.lockstep and args.speedup != 1.0:
+        raise ConfigError("--speedup: under --lockstep the SITL's clock is the node's; give the speed-up to the SITL")
     shells = open_shells(args, scn, ids)
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    owner = {fd: sh for sh in shells for fd in sh.fds}
-    fds = list(owner)
-    polled = len(fds) < sum(sh.n_links for sh in shells)
-    ready = []
-    mono0 = time.monotonic()
+    wall0 = time.monotonic()
     t = 0.0
     try:
-        while not stop:
-            t = (time.monotonic() - mono0) * args.speedup
-            if args.duration is not None and t >= args.duration:
-                break
-            # the nodes with a datagram waiting first, then those with something due; every node
-            # at least every 50 ms of wall time
-            ready_shells = [owner[fd] for fd in ready]
-            for sh in dict.fromkeys(ready_shells + [sh for sh in shells if sh.node.next_due <= t or polled
-                                                    or time.monotonic() - sh.last_service > 0.05]):
-                sh.service(t)
-            # sleep until a datagram arrives or a node has something due (node time runs `speedup`
-            # times faster than the wall); links without a file descriptor are polled every 5 ms
-            t = (time.monotonic() - mono0) * args.speedup
-            due = min(sh.node.next_due for sh in shells)
-            wait = min(0.05, max(0.0, (due - t) / args.speedup))
-            if polled:
-                wait = min(wait, 0.005)
-            if fds:
-                ready, _, _ = select.select(fds, [], [], wait)
-            else:
-                time.sleep(wait)
+        if args.lockstep:
+            t = serve_lockstep(shells, args.duration, stop)
+        else:
+            t = serve_wall(shells, args.speedup, args.duration, stop)
     finally:
         for sh in shells:
             try:
-                sh.close(t)
+                sh.close(sh.clock.t if args.lockstep and sh.clock.t is not None else t, lockstep_run=args.lockstep,
+                         wall_s=time.monotonic() - wall0)
             except Exception as exc:         # one failing link must not keep the others from stopping
                 print(f"{sh.prefix}error while stopping: {exc}", file=sys.stderr, flush=True)
     for sh in shells:

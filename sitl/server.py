@@ -74,6 +74,7 @@ class Endpoint:
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.peers: dict = {}
+        self.peer_sysids: dict = {}           # address -> the system id it speaks as (its first message)
         self.encoder = M.MAVLink(_Sink(), srcSystem=self.sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
         if self.key is not None:
             self.encoder.signing.secret_key = self.key
@@ -94,8 +95,8 @@ class Endpoint:
             self.peers[addr] = p
         return p
 
-    def receive(self, t_sim: float, now_unix_s: float) -> None:
-        """Drain the socket, handing each good message to the entity."""
+    def datagrams(self):
+        """Every datagram waiting on the socket, as (bytes, address)."""
         while True:
             try:
                 data, addr = self.sock.recvfrom(65535)
@@ -105,52 +106,88 @@ class Endpoint:
                 self.stats.send_errors += 1  # e.g. ICMP port unreachable surfacing on recv
                 return
             self.stats.datagrams_in += 1
-            parser = self._parser(addr)
-            if self.key is not None:
-                parser.signing.timestamp = max(parser.signing.timestamp, signing_timestamp(now_unix_s))
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception:  # robust_parsing should prevent this; never let a datagram kill the loop
-                self.stats.bad_data += 1
-                continue
-            # A datagram is a unit: never let a truncated frame swallow the next datagram.
-            if len(parser.buf) > parser.buf_index:
-                self.stats.bad_data += 1
-            parser.buf, parser.buf_index = bytearray(), 0
-            parser.expected_length = M.HEADER_LEN_V1 + 2
-            for msg in msgs:
-                if msg.get_type() == "BAD_DATA":
-                    if "signature" in str(getattr(msg, "reason", "")).lower():
-                        self.stats.bad_signature += 1
-                    else:
-                        self.stats.bad_data += 1
-                    continue
-                self.stats.messages_in += 1
-                try:
-                    self.entity.handle(msg, t_sim)
-                except Exception:  # a hostile field must not crash the vehicle
+            yield data, addr
+
+    def decode(self, data: bytes, addr, now_unix_s: float) -> list:
+        """The good messages of one datagram from ``addr`` (garbage, bad signatures counted and dropped)."""
+        parser = self._parser(addr)
+        if self.key is not None:
+            parser.signing.timestamp = max(parser.signing.timestamp, signing_timestamp(now_unix_s))
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # robust_parsing should prevent this; never let a datagram kill the loop
+            self.stats.bad_data += 1
+            return []
+        # A datagram is a unit: never let a truncated frame swallow the next datagram.
+        if len(parser.buf) > parser.buf_index:
+            self.stats.bad_data += 1
+        parser.buf, parser.buf_index = bytearray(), 0
+        parser.expected_length = M.HEADER_LEN_V1 + 2
+        good = []
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                if "signature" in str(getattr(msg, "reason", "")).lower():
+                    self.stats.bad_signature += 1
+                else:
                     self.stats.bad_data += 1
+                continue
+            self.stats.messages_in += 1
+            self.peer_sysids.setdefault(addr, msg.get_srcSystem())
+            good.append(msg)
+        return good
+
+    def deliver(self, msg, t_sim: float) -> None:
+        """One message to the entity (a hostile field must not crash the vehicle: counted as bad data)."""
+        try:
+            self.entity.handle(msg, t_sim)
+        except Exception:
+            self.stats.bad_data += 1
+
+    def receive(self, t_sim: float, now_unix_s: float) -> None:
+        """Drain the socket, handing each good message to the entity."""
+        for data, addr in self.datagrams():
+            for msg in self.decode(data, addr, now_unix_s):
+                self.deliver(msg, t_sim)
+
+    def pack(self, msgs: list, now_unix_s: float) -> list:
+        """Each message as the bytes of one MAVLink 2 frame from this entity (signed with a key)."""
+        if self.key is not None:
+            self.encoder.signing.timestamp = max(self.encoder.signing.timestamp, signing_timestamp(now_unix_s))
+        self.encoder.srcSystem = getattr(self.entity, "sysid", self.sysid)
+        return [(msg, msg.pack(self.encoder)) for msg in msgs]
+
+    def destinations(self) -> list:
+        """Everyone who has sent to us, then the ``--out`` endpoints."""
+        return list(self.peers) + [o for o in self.outs if o not in self.peers]
+
+    def sendto(self, buf: bytes, addr) -> None:
+        try:
+            self.sock.sendto(buf, addr)
+            self.stats.datagrams_out += 1
+        except OSError:
+            self.stats.send_errors += 1
 
     def flush(self, now_unix_s: float) -> None:
         msgs = self.entity.pop_outgoing()
         if not msgs:
             return
-        if self.key is not None:
-            self.encoder.signing.timestamp = max(self.encoder.signing.timestamp, signing_timestamp(now_unix_s))
-        self.encoder.srcSystem = getattr(self.entity, "sysid", self.sysid)
-        dests = list(self.peers) + [o for o in self.outs if o not in self.peers]
-        for msg in msgs:
-            buf = msg.pack(self.encoder)
+        dests = self.destinations()
+        for _, buf in self.pack(msgs, now_unix_s):
             for addr in dests:
-                try:
-                    self.sock.sendto(buf, addr)
-                    self.stats.datagrams_out += 1
-                except OSError:
-                    self.stats.send_errors += 1
+                self.sendto(buf, addr)
+
+
+LATE_GAP_S = 0.1     # a wall-clock SITL whose loop turns are further apart than this (the 10 Hz pose period)
+#                      in simulation time has fallen behind: the turn is counted late
 
 
 class SitlServer:
-    """Runs endpoints on one thread: advance simulation time, receive, send."""
+    """Runs endpoints on one thread: advance simulation time (``speedup`` x the wall clock), receive, send.
+
+    Nothing here waits for anyone: on a starved machine the loop turns come late and the
+    simulation takes bigger steps; ``late_ticks`` counts the turns that came too late for the 10 Hz
+    telemetry. :class:`sitl.lockstep.LockstepServer` is the alternative that never falls behind.
+    """
 
     def __init__(self, endpoints: list[Endpoint], speedup: float = 1.0, tick_s: float = 0.005):
         if not speedup > 0:
@@ -160,6 +197,10 @@ class SitlServer:
         self.tick_s = tick_s
         self._stop = False
         self.t_sim = 0.0
+        self.ticks = 0
+        self.late_ticks = 0                 # loop turns more than LATE_GAP_S of simulation time apart
+        self.late_s = 0.0                   # the simulation time those turns spanned
+        self.max_gap_s = 0.0
 
     def open(self) -> None:
         for ep in self.endpoints:
@@ -171,6 +212,11 @@ class SitlServer:
 
     def stop(self, *_args) -> None:
         self._stop = True
+
+    def status(self) -> dict:
+        """What the run did, for ``sitl.json``: the clock, and how often the loop was late."""
+        return {"clock": "wall", "speedup": self.speedup, "t_sim_s": round(self.t_sim, 3), "ticks": self.ticks,
+                "late_ticks": self.late_ticks, "late_s": round(self.late_s, 3), "max_gap_s": round(self.max_gap_s, 3)}
 
     def run(self, duration_s: float | None = None, on_tick=None, clock_start_unix: float | None = None) -> None:
         """Serve until stopped or ``duration_s``; ``clock_start_unix``: simulation time 0 is this wall-clock
@@ -184,7 +230,13 @@ class SitlServer:
         try:
             while not self._stop:
                 now = time.monotonic()
-                self.t_sim = max(0.0, (now - mono0) * self.speedup)
+                t_prev, self.t_sim = self.t_sim, max(0.0, (now - mono0) * self.speedup)
+                self.ticks += 1
+                gap = self.t_sim - t_prev
+                self.max_gap_s = max(self.max_gap_s, gap)
+                if gap > LATE_GAP_S:        # starved: telemetry can no longer go out at 10 Hz
+                    self.late_ticks += 1
+                    self.late_s += gap
                 if duration_s is not None and self.t_sim >= duration_s:
                     break
                 unix = time.time()
