@@ -341,6 +341,11 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
     record["speedup_reached"] = record["clock_health"].get("speedup_reached",
                                                            record["clock_health"].get("speedup_sustained"))
     record["problems"] += clock_problems
+    if lockstep:                             # the faulty links, simulated inside the SITL
+        for key, st in record["clock_health"].get("sitl", {}).get("links", {}).items():
+            kind, _, vid = key.partition(":")
+            record.setdefault("relays", []).append({"link": kind, "vehicle": int(vid), "up": st["up"],
+                                                    "down": st["down"]})
     record["healthy"] = not record["problems"]
     (out / "run.json").write_text(json.dumps(record, indent=2))
     return record

@@ -25,6 +25,7 @@ import pymap3d
 from mpf_outer.cliargs import floats as _floats
 from mpf_outer.cliargs import hostport as _hostport
 from mpf_outer.cliargs import positive as _positive
+from mpf_outer.cliargs import speedup as _speedup
 from mpf_outer.cliargs import udp_port as _port
 from mpf_outer.errors import ConfigError
 
@@ -54,7 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bind", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--out", type=_hostport, action="append", default=[], metavar="HOST:PORT",
                    help="also stream every vehicle's telemetry to HOST:PORT (repeatable)")
-    p.add_argument("--speedup", type=_positive, default=1.0, help="simulation time per wall time (default 1)")
+    p.add_argument("--speedup", type=_speedup, default=1.0,
+                   help="simulation time per wall time (default 1); with --lockstep a ceiling, or 'max'")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance in ticks that every vehicle's node answers (mpf-outer run --lockstep; "
+                        "sitl/lockstep.py); waits for a node per vehicle before the first")
+    p.add_argument("--tick", type=_positive, default=0.025, metavar="S", help="lockstep tick (default 0.025 s)")
     p.add_argument("--home", type=_home, default=(41.185, -8.705, 0.0, 0.0), metavar="LAT,LON,ALT,HDG")
     p.add_argument("--spacing", type=float, default=10.0, help="metres east between vehicles (default 10)")
     p.add_argument("--frame", choices=("boat", "rover"), default="boat")
@@ -189,7 +195,13 @@ def main(argv=None) -> int:
             endpoints, speedup = endpoints_from_toml(args.config)
         else:
             endpoints, speedup = build_endpoints(args), args.speedup
-        server = SitlServer(endpoints, speedup=speedup)
+        if args.lockstep:
+            from .lockstep import LockstepServer
+            server = LockstepServer(endpoints, dt_s=args.tick, speedup=speedup, say=lambda s: print(s, flush=True))
+        elif speedup is None:
+            raise ConfigError("--speedup max needs --lockstep (without it the SITL runs on the wall clock)")
+        else:
+            server = SitlServer(endpoints, speedup=speedup)
         server.open()
     except (ConfigError, OSError) as exc:
         print(f"mpf-sitl: error: {exc}", file=sys.stderr)
@@ -212,7 +224,7 @@ def main(argv=None) -> int:
             return 2
         print(f"target  NMEA 2000 on {args.n2k_interface}:{args.n2k_channel}", flush=True)
 
-        def on_tick(_t):
+        def on_tick(_t, target=target):
             for fix in target.pop_fixes():
                 try:
                     publisher.publish(fix, target.origin)
@@ -224,6 +236,11 @@ def main(argv=None) -> int:
         server.close()
         if publisher is not None:
             publisher.close()
+        st = server.status()
+        if st["clock"] == "lockstep":
+            print(f"mpf-sitl: lockstep, {st['t_sim_s']:.1f} s simulated in {st['wall_s']:.1f} s wall "
+                  f"({st['speedup_reached']}x); ticks that went on without a node: "
+                  f"{ {k: v for k, v in st['timeouts'].items() if v} or 'none'}", flush=True)
     return 0
 
 

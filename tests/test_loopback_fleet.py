@@ -1,7 +1,8 @@
-"""Loopback end to end of a fleet, all over UDP on 127.0.0.1 at 10x: the SITL of
-the `paper-dob3` fleet file (three vehicles and the target, `mpf-fleet sitl`),
-a hub the nodes share (`mpf-fleet hub`, mavlink-router's part), and one
-`mpf-outer run --fleet ... --vehicle ID` process per vehicle.
+"""Loopback end to end of a fleet, all over UDP on 127.0.0.1, in lockstep as fast
+as the machine allows: the SITL of the `paper-dob3` fleet file (three vehicles
+and the target, `mpf-fleet sitl --lockstep`, with the hub the nodes share,
+mavlink-router's part, on its clock), and one `mpf-outer run --fleet ...
+--vehicle ID --lockstep` process per vehicle.
 
 Bounds are those the control-core issue set for the in-process simulation of
 `paper-dob3` (MPF error p95 < 0.6 m, path-variable disagreement p95 < 2 m);
@@ -19,7 +20,7 @@ from fleet.launch import free_udp_block
 
 from .procs import Procs
 
-SPEEDUP, DURATION = 10.0, 400.0
+DURATION = 400.0
 
 
 def _fleet_file(tmp_path, base, hub):
@@ -58,17 +59,16 @@ def test_three_nodes_over_the_hub_converge_and_agree(tmp_path):
     fleet = _fleet_file(tmp_path, base, hub)
     logs = tmp_path / "logs"
     with Procs() as procs:
-        procs.start("hub", ["-m", "fleet.cli", "hub", "--port", str(hub)])
-        assert "hub on udp" in procs.readline("hub")
-        procs.start("sitl", ["-m", "fleet.cli", "sitl", fleet, "--port", str(base), "--speedup", str(SPEEDUP),
-                             "--duration", str(DURATION + 100), "--out", f"127.0.0.1:{hub}"])
-        lines = [procs.readline("sitl") for _ in range(4)]
-        assert [ln.split()[0] for ln in lines] == ["vehicle"] * 3 + ["target"], lines
+        procs.start("sitl", ["-m", "fleet.cli", "sitl", fleet, "--port", str(base), "--lockstep", "--speedup", "max",
+                             "--hub-port", str(hub), "--duration", str(DURATION + 100), "--log-dir", str(logs)])
+        lines = [procs.readline("sitl") for _ in range(5)]
+        assert [ln.split()[0] for ln in lines] == ["vehicle"] * 3 + ["target", "hub"], lines
         for vid in (1, 2, 3):
             procs.start(f"node{vid}", ["-m", "mpf_outer.run", "run", "--fleet", fleet, "--vehicle", str(vid),
-                                       "--speedup", str(SPEEDUP), "--duration", str(DURATION),
-                                       "--log-dir", str(logs)])
-        outs = {vid: procs.wait(f"node{vid}", DURATION / SPEEDUP + 60) for vid in (1, 2, 3)}
+                                       "--lockstep", "--duration", str(DURATION), "--log-dir", str(logs)])
+        outs = {vid: procs.wait(f"node{vid}", 300) for vid in (1, 2, 3)}
+        rc, sitl_out = procs.wait("sitl", 120)
+    assert rc == 0 and "ticks that went on without a node: none" in sitl_out, sitl_out
 
     data = {}
     for vid, (rc, out) in outs.items():
@@ -84,6 +84,7 @@ def test_three_nodes_over_the_hub_converge_and_agree(tmp_path):
         assert int(m[2]) == 0 and int(m[1]) > 0.9 * 10 * (DURATION - 10) and int(m[3]) > 0.9 * DURATION
         m = re.search(r"neighbour values (\d+) \(rejected (\d+)\)", out)
         assert int(m[1]) > 0.9 * 2 * (DURATION - 10) and int(m[2]) == 0          # 1 Hz from each of two
+        assert re.search(r"control steps \d+, late 0 ", out), out
         data[vid], _ = _read(logs / f"node{vid}.csv")
 
     # the MPF error over the last 100 s, by the node's estimate

@@ -1,6 +1,8 @@
 """Loopback end to end over UDP on 127.0.0.1: mpf-sitl (vehicle + target) and
-mpf-outer as separate processes at a 10x speed-up; the node engages by itself
-and the vehicle converges to its circle around the moving target."""
+mpf-outer as separate processes, in lockstep as fast as the machine allows
+(so the counts below are the simulation's, not the machine's); the node
+engages by itself and the vehicle converges to its circle around the moving
+target. A second test runs the node on its own clock (no lockstep) and stops it."""
 
 import re
 import socket
@@ -29,9 +31,9 @@ def _free_pair():
 
 def test_node_drives_the_sitl_onto_its_moving_path(tmp_path):
     port = _free_pair()
-    speedup, duration = 10.0, 300.0
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--port", str(port), "--target", "--speedup",
-                             str(speedup), "--duration", str(duration + 60)],
+    duration = 300.0
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--port", str(port), "--target", "--lockstep",
+                             "--speedup", "max", "--duration", str(duration + 60)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     node = None
     try:
@@ -40,16 +42,17 @@ def test_node_drives_the_sitl_onto_its_moving_path(tmp_path):
                                  "--connect", f"udpout:127.0.0.1:{port}",
                                  "--target-connect", f"udpout:127.0.0.1:{port + 1}",
                                  "--sysid", "1", "--target-sysid", "100", "--origin", "41.185,-8.705,0",
-                                 "--auto-engage", "--speedup", str(speedup), "--duration", str(duration),
+                                 "--auto-engage", "--lockstep", "--duration", str(duration),
                                  "--log-dir", str(tmp_path)],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        out, _ = node.communicate(timeout=duration / speedup + 60)
+        out, _ = node.communicate(timeout=300)
         assert node.returncode == 0, out
         assert "engaged" in out
         m = re.search(r"setpoints sent (\d+), refused (\d+), target fixes (\d+), max MPF error .* ([\d.]+) m", out)
         assert m, out
         sent, refused, fixes, err = int(m[1]), int(m[2]), int(m[3]), float(m[4])
-        assert refused == 0 and fixes > 0.9 * duration
+        assert refused == 0 and fixes > 0.97 * duration          # 1 Hz, every one (lockstep: nothing is late)
+        assert re.search(r"control steps \d+, late 0 ", out), out
         assert sent > 0.8 * 10 * duration          # close to 10 Hz of node time
         assert err < 1.5                           # the in-process simulation's noise-free figure is ~0.02 m
         # the logs open in the tools people already have: pymavlink reads the .tlog, csv the CSV
