@@ -90,14 +90,15 @@ def clock_health(out_dir, record: dict) -> tuple[dict, list[str]]:
     figures.update(speedup_asked=asked, speedup_sustained=round(sustained, 2),
                    worst_node=worst_vid, worst_late_fraction=round(worst, 4), sitl_late_fraction=round(sitl_late, 4))
     if worst > LATE_LIMIT or sitl_late > LATE_LIMIT:
-        suggest = max(1, math.floor(0.8 * asked * (1.0 - max(worst, sitl_late))))
+        suggest = math.floor(0.8 * sustained)
+        advice = f"rerun with --speedup {suggest}" if suggest >= 1 else "rerun with a much lower --speedup"
         parts = []
         if worst > LATE_LIMIT:
             parts.append(f"{100.0 * worst:.0f} % of node {worst_vid}'s control steps late")
         if sitl_late > LATE_LIMIT:
             parts.append(f"the SITL late for {100.0 * sitl_late:.0f} % of the simulated time")
         problems.append(f"fell behind: sustained {sustained:.1f}x of the {asked:g}x asked; {'; '.join(parts)}: "
-                        f"rerun with --speedup {suggest} or use lockstep")
+                        f"{advice} or use lockstep (without --wall-clock)")
     return figures, problems
 
 

@@ -1,8 +1,11 @@
 """`mpf-fleet run`, `report`, `plot` and `compare` end to end over MAVLink on
 127.0.0.1: a 5-vehicle ring on a lemniscate (not a circle) around a target
-that steams straight, with the SITL, the hub and one node process per vehicle;
-then the logs are turned into metrics and plots again, and nothing the run
-started is left behind."""
+that steams straight, with the SITL (and the nodes' hub on its clock) and one
+node process per vehicle, in lockstep as fast as the machine allows; the
+figures are those of the same fleet in one process (``fleet.memfleet``) within
+a quarter; then the logs are turned into metrics and plots again, and nothing
+the run started is left behind. A wall-clock run asked for more than the
+machine can give is reported unhealthy, with the speed-up it sustained."""
 
 import json
 import os
@@ -13,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-SPEEDUP, DURATION = 6.0, 240.0
+DURATION = 240.0
 
 
 def _fleet(tmp_path):
@@ -63,12 +66,15 @@ def _fleet_cli(*args, timeout):
 def test_run_report_plot_compare_for_a_5_vehicle_ring_on_a_lemniscate(tmp_path):
     fleet = _fleet(tmp_path)
     out = tmp_path / "run"
-    r = _fleet_cli("run", str(fleet), "--out", str(out), "--speedup", str(SPEEDUP), "--duration", str(DURATION),
-                   "--no-progress", timeout=DURATION / SPEEDUP + 120)
+    r = _fleet_cli("run", str(fleet), "--out", str(out), "--speedup", "max", "--duration", str(DURATION),
+                   "--no-progress", timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     assert _ours(str(tmp_path)) == []                            # every process stopped
     rec = json.loads((out / "run.json").read_text())
     assert rec["healthy"] and set(rec["exit_codes"].values()) == {0}
+    assert rec["clock"] == "lockstep" and rec["speedup_reached"] > 1.0, rec
+    assert set(rec["clock_health"]["sitl"]["timeouts"].values()) == {0}
+    assert all(n["late_steps"] == 0 for n in rec["clock_health"]["nodes"].values())
     m = json.loads((out / "metrics.json").read_text())
     assert m["scenario"] == "ring5-lemniscate" and len(m["vehicles"]) == 5
     assert m["setpoints_nan"] == 0 and m["setpoints_out_of_limits"] == 0
@@ -81,6 +87,16 @@ def test_run_report_plot_compare_for_a_5_vehicle_ring_on_a_lemniscate(tmp_path):
     for vid in range(1, 6):
         assert (out / f"node{vid}.tlog").stat().st_size > 100_000
         assert "engaged" in (out / f"node{vid}.log").read_text()
+
+    # the same fleet in one process (the same nodes and SITL on a simulated network): within a quarter
+    from fleet.faults import Row, judge
+    from fleet.memfleet import MemFleet
+    from fleet.report import load_run
+    from fleet.scenario import load_scenario
+    scn = load_scenario(str(fleet)).with_overrides(duration_s=DURATION)
+    mem, mav = judge(MemFleet(scn).run(DURATION), Row("ring")), judge(load_run(out), Row("ring"))
+    for k in ("mpf_error_p95_m", "gamma_disagreement_p95_m"):
+        assert abs(mav[k] - mem[k]) <= 0.25 * mem[k] + 0.02, (k, mav[k], mem[k])
 
     # report and plot recompute the same from the logs alone
     for f in out.glob("*.png"):
@@ -146,12 +162,12 @@ def test_ctrl_c_stops_every_process_and_frees_every_port(tmp_path):
                           "--duration", "3000", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not all(
                 (out / f"node{k}.log").is_file() and "engaged: " in (out / f"node{k}.log").read_text()
                 for k in range(1, 6)):
             time.sleep(0.5)
-        assert len(_ours(str(tmp_path))) >= 7                   # hub, SITL, five nodes (and the fleet)
+        assert len(_ours(str(tmp_path))) >= 7                   # SITL (with the hub), five nodes, and the fleet
         p.send_signal(signal.SIGINT)
         output, _ = p.communicate(timeout=30)
     finally:
@@ -180,7 +196,7 @@ def test_a_node_that_dies_fails_the_run_and_everything_is_stopped(tmp_path):
                           "--duration", "3000", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120
         victim = None
         while time.monotonic() < deadline and victim is None:
             victim = next((pid for pid, cmd in _ours(str(out)) if "mpf_outer.run" in cmd and "--vehicle 3 " in cmd),
@@ -198,4 +214,22 @@ def test_a_node_that_dies_fails_the_run_and_everything_is_stopped(tmp_path):
             p.wait()
     assert p.returncode == 1, output
     assert "PROBLEM: stopped early: node3 exited" in output and "PROBLEM: node 3 exited with -9" in output
+    assert _ours(str(tmp_path)) == []
+
+
+def test_a_wall_clock_run_that_cannot_keep_up_is_unhealthy_and_says_by_how_much(tmp_path):
+    """Without lockstep nothing waits: five nodes and the SITL asked for 200x on this machine fall behind,
+    and the run says so (exit 1, healthy false, the speed-up sustained and what to do) instead of
+    reporting the machine's numbers as the controller's."""
+    fleet = _fleet(tmp_path)
+    out = tmp_path / "starved"
+    r = _fleet_cli("run", str(fleet), "--out", str(out), "--wall-clock", "--speedup", "200", "--duration", "240",
+                   "--no-progress", timeout=300)
+    assert r.returncode == 1, r.stdout + r.stderr
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["clock"] == "wall" and not rec["healthy"]
+    fell = [p for p in rec["problems"] if p.startswith("fell behind: sustained ")]
+    assert fell and "of the 200x asked" in fell[0] and "rerun with" in fell[0] and "use lockstep" in fell[0], rec["problems"]
+    assert rec["speedup_reached"] < 200 * 0.98
+    assert "PROBLEM: fell behind: sustained" in r.stdout
     assert _ours(str(tmp_path)) == []
