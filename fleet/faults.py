@@ -1,8 +1,10 @@
 """The fault matrix over MAVLink loopback: `paper-dob3` with one fault (or a
 few) per row, each judged against bounds tied to the paper's field figures.
 
-Every row runs the loopback fleet (``fleet.launch.run_loopback``) with
-:class:`fleet.relay.FaultRelay` s on the faulty links, then reads its logs
+Every row runs the loopback fleet (``fleet.launch.run_loopback``), by default
+in lockstep with the faulty links simulated inside the SITL on its clock
+(``sitl.lockstep``; with ``lockstep=False`` on the wall clock through
+:class:`fleet.relay.FaultRelay` s), then reads its logs
 (``fleet.report.load_run``). Times are simulated seconds from the mission's
 start; the first ``TRANSIENT_S`` are the approach and are not judged.
 

@@ -61,6 +61,15 @@ def _previous(grid, t, y):
     return y[idx]
 
 
+def _lockstep(run_dir: Path, meta: dict) -> bool:
+    if "clock" in meta:
+        return meta["clock"] == "lockstep"
+    try:
+        return json.loads((run_dir / "sitl.json").read_text()).get("clock") == "lockstep"
+    except (OSError, ValueError):
+        return False
+
+
 def load_run(run_dir) -> SimResult:
     run_dir = Path(run_dir)
     if not (run_dir / "fleet.toml").is_file():
@@ -80,6 +89,11 @@ def load_run(run_dir) -> SimResult:
     if epoch is None:
         epoch = float(np.nanmin(truth["t_fleet_s"] - truth["t_s"])) if truth is not None else \
             min(float(np.nanmin(n["t_fleet_s"])) for n in nodes.values())
+    if _lockstep(run_dir, meta):
+        # under lockstep a node's clock is the SITL's: its rows are placed on the truth exactly, not
+        # through its estimate of the fleet time (which a link's one-way delay biases, as at sea)
+        for n in nodes.values():
+            n["t_fleet_s"] = n["t_s"] + epoch
     t0 = max(float(np.nanmin(n["t_fleet_s"])) for n in nodes.values())
     t1 = min(float(np.nanmax(n["t_fleet_s"])) for n in nodes.values())
     t1 = min(t1, epoch + scn.duration_s + 0.5 * GRID_S)     # the mission, not the seconds it took to stop

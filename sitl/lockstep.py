@@ -346,7 +346,7 @@ class LockstepServer:
                     self.say(f"t={t:8.1f} s  lockstep: no answer from the node of vehicle {vid} within "
                              f"{self.wait_s:g} s wall; going on without it until it answers")
                 break
-            self._drain(sel, left, t, unix)
+            self._drain(sel, min(left, 0.1), t, unix)         # (a stop is noticed within 0.1 s)
         self._drain(sel, 0.0, t, unix)      # what the nodes sent before their acks, on their other links
         self.stats.barrier_wall_s += time.monotonic() - w0
 

@@ -8,10 +8,11 @@ from fleet import faults
 
 
 def test_three_rows_of_the_fault_matrix_over_mavlink(tmp_path):
-    rows = faults.run_matrix(faults.CI_ROWS, speedup=8.0, keep_dir=tmp_path, progress=lambda s: None)
+    rows = faults.run_matrix(faults.CI_ROWS, speedup=None, keep_dir=tmp_path, progress=lambda s: None)
     by = {r["row"]: r for r in rows}
     print(faults.table(rows))
     assert all(r["pass"] and r["healthy_run"] for r in rows), faults.table(rows)
+    assert all(r["clock"] == "lockstep" for r in rows)
     base, lossy, silent = by["baseline"], by["target loss 30 %"], by["target silent 30 s"]
     assert base["relays"] == [] and base["recovery_s"] is None
     # the faults really happened on the wire...
