@@ -56,12 +56,14 @@ def clock_health(out_dir, record: dict) -> tuple[dict, list[str]]:
     """(figures for run.json's ``clock``, problems) of the run in ``out_dir``; ``record`` is its run.json so far
     (``speedup`` asked, ``vehicles``, ``node_restarts``)."""
     out = Path(out_dir)
-    sitl = _read(out / "sitl.json")
+    # one SITL process, or several (one per host: fleet.netns keeps each one's record in its host's folder)
+    sitls = [s for s in [_read(out / "sitl.json"), *(_read(p) for p in sorted(out.glob("*/sitl.json")))] if s]
     nodes = node_clock_records(out, record.get("vehicles", []))
     figures: dict = {"nodes": {str(k): v for k, v in nodes.items()}}
     problems: list[str] = []
-    if sitl is None:
+    if not sitls:
         return figures, problems          # someone else's SITL, or a field run: only the nodes can say
+    sitl = max(sitls, key=lambda s: s.get("late_s", 0.0) / s["t_sim_s"] if s.get("t_sim_s") else 0.0)
     figures["sitl"] = sitl
     if sitl.get("clock") == "lockstep":
         figures["kind"] = "lockstep"

@@ -37,6 +37,26 @@ from .scenario import Scenario
 EPOCH_S = 1_700_000_000.0          # the SITL's SYSTEM_TIME at simulation time 0 (sitl.rover)
 
 
+def _parent_death_signal():
+    """A ``preexec_fn`` that has the child sent SIGTERM when its parent dies (Linux ``PR_SET_PDEATHSIG``),
+    so a launcher (or a test) killed outright leaves no SITL or node behind; None where unavailable."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+        prctl = ctypes.CDLL(None, use_errno=True).prctl     # resolved here, before any fork
+    except (OSError, AttributeError):
+        return None
+    pr_set_pdeathsig = 1
+
+    def preexec():
+        prctl(pr_set_pdeathsig, signal.SIGTERM)
+    return preexec
+
+
+DIE_WITH_PARENT = _parent_death_signal()
+
+
 def free_udp_block(n: int, attempts: int = 200) -> int:
     """The first of ``n`` consecutive UDP ports free on 127.0.0.1 (checked by binding them)."""
     for _ in range(attempts):
@@ -95,7 +115,8 @@ class Fleet:
         self.logs[name] = fh
         # own process group: a Ctrl-C in the terminal reaches us, and we stop the children in order
         p = subprocess.Popen([*prefix, sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT,
-                             start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                             start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                             preexec_fn=DIE_WITH_PARENT)
         self.procs[name] = p
         return p
 

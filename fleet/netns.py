@@ -187,6 +187,10 @@ def run_netns(scn: Scenario, out_dir, *, speedup: float = 8.0, duration_s: float
         _merge_truth(out, parts)
     else:
         record["problems"].append("a SITL wrote no truth log")
+    from .health import clock_health     # hosts on one wall clock: did every process keep up?
+    record["clock_health"], clock_problems = clock_health(out, record)
+    record["speedup_reached"] = record["clock_health"].get("speedup_sustained")
+    record["problems"] += clock_problems
     record["healthy"] = not record["problems"]
     (out / "run.json").write_text(json.dumps(record, indent=2))
     return record

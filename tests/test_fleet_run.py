@@ -233,3 +233,28 @@ def test_a_wall_clock_run_that_cannot_keep_up_is_unhealthy_and_says_by_how_much(
     assert rec["speedup_reached"] < 200 * 0.98
     assert "PROBLEM: fell behind: sustained" in r.stdout
     assert _ours(str(tmp_path)) == []
+
+
+def test_a_launcher_killed_outright_takes_every_process_with_it(tmp_path):
+    """SIGKILL leaves the launcher no time to clean up (a CI timeout, an OOM kill): its SITL and nodes must
+    still go (they are told by the kernel: PR_SET_PDEATHSIG), so the tests after it run on a quiet machine."""
+    import signal
+    import time
+    fleet = _fleet(tmp_path)
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "run", str(fleet), "--out", str(out), "--speedup", "5",
+                          "--duration", "3000", "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(_ours(str(out))) < 6:         # the SITL and five nodes
+            time.sleep(0.2)
+        assert len(_ours(str(out))) >= 6, _ours(str(out))
+        p.kill()
+        p.wait()
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and _ours(str(tmp_path)):
+            time.sleep(0.2)
+        assert _ours(str(tmp_path)) == []
+    finally:
+        for pid, _ in _ours(str(tmp_path)):
+            os.kill(pid, signal.SIGKILL)
