@@ -73,11 +73,21 @@ def _feed(node, data: bytes, t: float):
     _outgoing_is_safe(node)
 
 
-@FUZZ
-@given(data=st.binary(max_size=400))
-def test_random_bytes_into_an_engaged_node(engaged, data):
-    engaged.t += 0.1
-    _feed(engaged.node, data, engaged.t)
+def _exercised(engaged, fuzz) -> None:
+    """Run ``fuzz`` (a hypothesis test) and check it kept the node engaged and computing setpoints: a
+    fuzz run that stopped the node would check nothing (each test checks its own, in any order)."""
+    before = CHECKED["setpoints"]
+    fuzz()
+    assert engaged.node.state == "engaged" and CHECKED["setpoints"] - before > 150, CHECKED["setpoints"] - before
+
+
+def test_random_bytes_into_an_engaged_node(engaged):
+    @FUZZ
+    @given(data=st.binary(max_size=400))
+    def fuzz(data):
+        engaged.t += 0.1
+        _feed(engaged.node, data, engaged.t)
+    _exercised(engaged, fuzz)
 
 
 def _valid_frames(sysid, compid):
@@ -90,24 +100,32 @@ def _valid_frames(sysid, compid):
     )]
 
 
-@FUZZ
-@given(which=st.integers(0, 3), src=st.sampled_from([(1, 1), (100, 1), (2, 191), (7, 1)]),
-       flips=st.lists(st.tuples(st.integers(0, 60), st.integers(1, 255)), max_size=6),
-       cut=st.integers(0, 60))
-def test_corrupted_and_truncated_frames(engaged, which, src, flips, cut):
-    frame = bytearray(_valid_frames(*src)[which])
-    for pos, x in flips:
-        if pos < len(frame):
-            frame[pos] ^= x
-    engaged.t += 0.1
-    _feed(engaged.node, bytes(frame[:max(cut, 1)] if cut < len(frame) else frame), engaged.t)
+def test_corrupted_and_truncated_frames(engaged):
+    @FUZZ
+    @given(which=st.integers(0, 3), src=st.sampled_from([(1, 1), (100, 1), (2, 191), (7, 1)]),
+           flips=st.lists(st.tuples(st.integers(0, 60), st.integers(1, 255)), max_size=6),
+           cut=st.integers(0, 60))
+    def fuzz(which, src, flips, cut):
+        frame = bytearray(_valid_frames(*src)[which])
+        for pos, x in flips:
+            if pos < len(frame):
+                frame[pos] ^= x
+        engaged.t += 0.1
+        _feed(engaged.node, bytes(frame[:max(cut, 1)] if cut < len(frame) else frame), engaged.t)
+    _exercised(engaged, fuzz)
 
 
-@FUZZ
-@given(kind=st.sampled_from(["gpi", "att", "hb", "ack", "time", "dbg", "ft", "unknown"]),
-       src=st.sampled_from([(1, 1), (100, 1), (2, 191), (3, 1), (9, 9)]),
-       f=st.lists(floats, min_size=12, max_size=12), a=i32, b=i32, c=u16, d=u32)
-def test_valid_frames_with_extreme_fields(engaged, kind, src, f, a, b, c, d):
+def test_valid_frames_with_extreme_fields(engaged):
+    @FUZZ
+    @given(kind=st.sampled_from(["gpi", "att", "hb", "ack", "time", "dbg", "ft", "unknown"]),
+           src=st.sampled_from([(1, 1), (100, 1), (2, 191), (3, 1), (9, 9)]),
+           f=st.lists(floats, min_size=12, max_size=12), a=i32, b=i32, c=u16, d=u32)
+    def fuzz(kind, src, f, a, b, c, d):
+        _extreme_frame(engaged, kind, src, f, a, b, c, d)
+    _exercised(engaged, fuzz)
+
+
+def _extreme_frame(engaged, kind, src, f, a, b, c, d):
     mk = {
         "gpi": lambda: M.MAVLink_global_position_int_message(d, a, b, a, b, c - 2**15, c - 2**15, 0, c),
         "att": lambda: M.MAVLink_attitude_message(d, f[0], f[1], f[2], f[3], f[4], f[5]),
@@ -122,11 +140,6 @@ def test_valid_frames_with_extreme_fields(engaged, kind, src, f, a, b, c, d):
     mav = M.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
     engaged.t += 0.1
     _feed(engaged.node, mk().pack(mav), engaged.t)
-
-
-def test_the_fuzzed_node_was_engaged_and_checked_throughout(engaged):
-    # (runs after the three above: they must have exercised the setpoint path, not a stopped node)
-    assert engaged.node.state == "engaged" and CHECKED["setpoints"] > 500
 
 
 @FUZZ

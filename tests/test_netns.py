@@ -5,6 +5,7 @@ network (fleet/netns.py). It must reach the same formation as the loopback fleet
 on the true error from the SITLs' own truth logs."""
 
 import csv
+import math
 import subprocess
 
 import pytest
@@ -31,7 +32,7 @@ def test_the_fleet_across_network_namespaces_reaches_the_loopback_formation(tmp_
         late = [r for r in rows if float(r["t_s"]) > 150.0]
         # both neighbours heard through the router on the shore host, the target across the radio
         assert late and all(r["neighbours"] == "2" for r in late)
-        assert all(r["target_n_m"] != "" for r in late)
+        assert all(math.isfinite(float(r["target_n_m"])) for r in late)      # the CSV writes "nan" when there is none
     # nothing left behind: namespaces, and (with them) the veth legs and the bridge
     after = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
     assert set(after) <= before
