@@ -15,8 +15,7 @@ window, the worst error during it, the recovery time and the verdict.
 import os
 import sys
 
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path = [os.path.dirname(_HERE)] + [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # run from a checkout
 
 from fleet.cli import main  # noqa: E402  (after the path fix above)
 

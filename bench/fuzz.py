@@ -31,8 +31,7 @@ import sys
 import time
 import traceback
 
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path = [os.path.dirname(_HERE)] + [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # run from a checkout
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402  (after the path fix above)

@@ -4,10 +4,11 @@
 
 For each node count N, ``mpf-fleet sitl`` runs N simulated vehicles and the
 target at real time as a separate process (its CPU stays out of this one's
-loop), and this process runs N nodes in one loop, as ``mpf-outer run
---vehicle all`` does: it sleeps in ``select`` on every node's sockets, and on
-each wake-up services every node (reads its links, runs a control step on a new
-own pose, sends). The fleet is written as a temporary fleet file extending
+loop), and this process runs N nodes in the very loop ``mpf-outer run
+--vehicle all`` runs (``mpf_outer.run.WallLoop``): it sleeps in ``select`` on
+every node's sockets, and on each wake-up services the nodes with a datagram
+waiting, then those with something due (reads their links, runs a control step
+on a new own pose, sends). The fleet is written as a temporary fleet file extending
 ``paper-dob3`` (observer law): vehicles on a 10 m grid, 25 m circles at phases
 360 k / N degrees, a ring graph, ``auto_engage``. There is no mesh, so the
 nodes' neighbour messages are not delivered (1 Hz each, small next to the
@@ -29,7 +30,7 @@ Measured, over ``--seconds`` after every node is engaged and ``--warmup`` more:
   datagram, control, packing, sending) and as a share of one core, and the
   SITL process's share of a core (``/proc``, Linux);
 * with 5 nodes or more, the new-pose latency of the first and the last fifth
-  of the nodes in service order (the last wait for the others to be serviced).
+  of the nodes in the fleet's order.
 
 The SITL child runs in its own session (a stray signal to our process group
 cannot stop it mid-measurement); it is always terminated on the way out, and
@@ -52,11 +53,8 @@ os.environ["MAVLINK20"] = "1"            # before pymavlink is imported
 
 import sys
 
-# Run as a script, this file's folder comes first on sys.path and bench/sitl.py
-# would shadow the ``sitl`` package: put the repository root there instead.
-_HERE = os.path.dirname(os.path.abspath(__file__))
-_ROOT = os.path.dirname(_HERE)
-sys.path = [_ROOT] + [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, _ROOT)  # run from a checkout
 
 import argparse
 import contextlib
@@ -76,7 +74,7 @@ import numpy as np
 
 from fleet.scenario import load_scenario
 from mpf_outer.errors import MpfError
-from mpf_outer.run import open_shells
+from mpf_outer.run import WallLoop, open_shells
 
 ENGAGE_TIMEOUT_S = 60.0                  # wall seconds for every node to engage
 SITL_START_TIMEOUT_S = 30.0              # for the SITL to print its endpoints
@@ -197,7 +195,7 @@ class Window:
     def __init__(self, shells: list, samples: list):
         self.samples = samples           # the list the shells append to (wake-up -> send, new-pose steps)
         samples.clear()
-        self.by_position = [[] for _ in shells]    # the same, per shell in service order
+        self.by_position = [[] for _ in shells]    # the same, per shell in the fleet's order
         self.every = []                  # pose wake-up -> setpoint out, every setpoint, s
         self._pose_wake: dict = {}       # shell index -> perf_counter of the wake-up with its latest pose
         self.wakeups = 0
@@ -214,39 +212,45 @@ class Window:
 
 
 class Loop:
-    """``mpf_outer.run.run``'s loop at speed-up 1, with the wake-up time handed to every shell."""
+    """``mpf-outer run``'s own loop (:class:`mpf_outer.run.WallLoop`, speed-up 1), each service recorded."""
 
     def __init__(self, shells: list, sitl):
         self.shells, self.sitl = shells, sitl
-        self.fds = [fd for sh in shells for fd in sh.fds]
-        self.mono0 = time.monotonic()
-        self.t = 0.0
+        self.wall = WallLoop(shells, 1.0)
+        self.index = {id(sh): k for k, sh in enumerate(shells)}
         self.window: Window | None = None
         self._next_check = 0.0
+        self._last_wake = None
+
+    @property
+    def t(self) -> float:
+        return self.wall.t
 
     def run_for(self, wall_s: float, until=None) -> bool:
         """Service the nodes for ``wall_s`` or until ``until()``; True if ``until()`` ended it."""
         end = time.monotonic() + wall_s
-        while True:
-            now = time.monotonic()
-            if until is not None and until():
-                return True
-            if now >= end:
-                return False
-            self._check_sitl(now)
-            due = min(sh.node.next_due for sh in self.shells)
-            wait = min(0.05, max(0.0, due - (now - self.mono0)), end - now)
-            select.select(self.fds, [], [], wait)
-            t_wake = time.perf_counter()
-            self.t = t = time.monotonic() - self.mono0
-            win = self.window
-            if win is None:
-                for sh in self.shells:
-                    sh.service(t, t_wake)
-            else:
-                win.wakeups += 1
-                for k, sh in enumerate(self.shells):
-                    win.service(k, sh, t, t_wake)
+        loop, ended = self, []
+
+        class Stop:
+            def __bool__(self):
+                now = time.monotonic()
+                loop._check_sitl(now)
+                if until is not None and until():
+                    ended.append(True)
+                    return True
+                return now >= end
+        self.wall.run(None, Stop(), service=self._service)
+        return bool(ended)
+
+    def _service(self, sh, t: float, t_wake: float) -> None:
+        win = self.window
+        if win is None:
+            sh.service(t, t_wake)
+            return
+        if t_wake != self._last_wake:
+            self._last_wake = t_wake
+            win.wakeups += 1
+        win.service(self.index[id(sh)], sh, t, t_wake)
 
     def _check_sitl(self, now: float) -> None:
         if now >= self._next_check:
@@ -367,7 +371,7 @@ def run_config(n: int, seconds: float, warmup: float, verbose: bool) -> dict:
 # -- report -------------------------------------------------------------------
 
 def table(results: list) -> str:
-    """One row per node count (latencies in ms), then the new-pose latency by service order."""
+    """One row per node count (latencies in ms), then the new-pose latency by position in the fleet."""
     rows = [f"{'':5s} {'wake-up -> send, new-pose steps':>31s}   {'pose in -> send, every step':>23s}",
             (f"{'nodes':>5s} {'share':>7s} {'p50':>7s} {'p99':>7s} {'max':>7s}   {'p50':>7s} {'p99':>7s} "
              f"{'max':>7s}   {'Hz/node':>7s} {'wakes/s':>7s} {'CPU us/step':>11s} {'CPU %core':>9s} "
@@ -382,7 +386,7 @@ def table(results: list) -> str:
     for r in results:
         first, last = r["new_pose"]["first_fifth_of_shells"], r["new_pose"]["last_fifth_of_shells"]
         if r["nodes"] >= 5 and math.isfinite(first["p50_ms"]) and math.isfinite(last["p50_ms"]):
-            rows.append(f"{r['nodes']} nodes, wake-up -> send p50 by service order: first fifth of the nodes "
+            rows.append(f"{r['nodes']} nodes, wake-up -> send p50 by position in the fleet: first fifth of the nodes "
                         f"{first['p50_ms']:.2f} ms, last fifth {last['p50_ms']:.2f} ms")
     loads = ", ".join(f"{r['load_avg_1min_before']:.2f}" for r in results)
     rows.append(f"load average (1 min) when each measurement began: {loads} (this benchmark's processes included)")

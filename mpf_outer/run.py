@@ -477,37 +477,48 @@ def open_shells(args, scn, ids, latency=None) -> list:
     return shells
 
 
-def serve_wall(shells: list, speedup: float, duration_s: float | None, stop: list) -> float:
-    """The nodes' loop on their own clock (monotonic time x ``speedup``) until ``stop`` or ``duration_s``;
-    returns the node time it ended at."""
-    owner = {fd: sh for sh in shells for fd in sh.fds}
-    fds = list(owner)
-    polled = len(fds) < sum(sh.n_links for sh in shells)
-    ready = []
-    mono0 = time.monotonic()
-    t = 0.0
-    while not stop:
-        t = (time.monotonic() - mono0) * speedup
-        if duration_s is not None and t >= duration_s:
-            break
-        # the nodes with a datagram waiting first, then those with something due; every node
-        # at least every 50 ms of wall time
-        ready_shells = [owner[fd] for fd in ready]
-        for sh in dict.fromkeys(ready_shells + [sh for sh in shells if sh.node.next_due <= t or polled
-                                                or time.monotonic() - sh.last_service > 0.05]):
-            sh.service(t)
-        # sleep until a datagram arrives or a node has something due (node time runs `speedup`
-        # times faster than the wall); links without a file descriptor are polled every 5 ms
-        t = (time.monotonic() - mono0) * speedup
-        due = min(sh.node.next_due for sh in shells)
-        wait = min(0.05, max(0.0, (due - t) / speedup))
-        if polled:
-            wait = min(wait, 0.005)
-        if fds:
-            ready, _, _ = select.select(fds, [], [], wait)
-        else:
-            time.sleep(wait)
-    return t
+class WallLoop:
+    """The nodes' loop on their own clock (monotonic time x ``speedup``), the one ``mpf-outer run`` runs
+    (and ``bench/latency.py`` measures): the nodes with a datagram waiting are served first, then
+    those with something due, every node at least every 50 ms of wall time; between, it sleeps until
+    a datagram arrives or a node has something due. ``t`` runs on across calls of :meth:`run`."""
+
+    def __init__(self, shells: list, speedup: float = 1.0):
+        self.shells, self.speedup = shells, speedup
+        self.owner = {fd: sh for sh in shells for fd in sh.fds}
+        self.fds = list(self.owner)
+        self.polled = len(self.fds) < sum(sh.n_links for sh in shells)   # links without a descriptor
+        self.mono0 = time.monotonic()
+        self.t = 0.0
+        self._ready: list = []
+
+    def now(self) -> float:
+        return (time.monotonic() - self.mono0) * self.speedup
+
+    def run(self, duration_s: float | None, stop, service=None) -> float:
+        """Until ``stop`` is true (a list signal handlers append to, or any object whose truth says
+        stop) or node time ``duration_s``; ``service(shell, t, t_wake)`` replaces ``shell.service``."""
+        serve = service or (lambda sh, t, t_wake: sh.service(t, t_wake))
+        while not stop:
+            t = self.t = self.now()
+            if duration_s is not None and t >= duration_s:
+                break
+            t_wake = time.perf_counter()
+            ready_shells = [self.owner[fd] for fd in self._ready]
+            for sh in dict.fromkeys(ready_shells + [sh for sh in self.shells if sh.node.next_due <= t or self.polled
+                                                    or time.monotonic() - sh.last_service > 0.05]):
+                serve(sh, t, t_wake)
+            # node time runs `speedup` times faster than the wall; polled links every 5 ms
+            t = self.now()
+            due = min(sh.node.next_due for sh in self.shells)
+            wait = min(0.05, max(0.0, (due - t) / self.speedup))
+            if self.polled:
+                wait = min(wait, 0.005)
+            if self.fds:
+                self._ready, _, _ = select.select(self.fds, [], [], wait)
+            else:
+                time.sleep(wait)
+        return self.t
 
 
 HELLO_PERIOD_S = 0.2        # under lockstep, before the first clock: say hello this often (wall time)
@@ -564,7 +575,7 @@ def run(args) -> int:
         if args.lockstep:
             t = serve_lockstep(shells, args.duration, stop)
         else:
-            t = serve_wall(shells, args.speedup, args.duration, stop)
+            t = WallLoop(shells, args.speedup).run(args.duration, stop)
     finally:
         for sh in shells:
             try:

@@ -1,7 +1,7 @@
 """CPU cost of the MAVLink SITL: per simulated vehicle at real time, and the
 highest speed-up one vehicle sustains.
 
-    python3 bench/sitl.py [--counts 1,10,50] [--seconds 5]
+    python3 bench/sitl_cpu.py [--counts 1,10,50] [--seconds 5]
 
 Each measurement runs ``mpf-sitl`` as a child process with a client that
 registers with every vehicle (so telemetry is really packed and sent) and
@@ -17,10 +17,7 @@ import argparse
 import os
 import sys
 
-# Run as a script, this file's folder comes first on sys.path and its name would
-# shadow the ``sitl`` package: put the repository root there instead.
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path = [os.path.dirname(_HERE)] + [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # run from a checkout
 
 import resource
 import selectors
