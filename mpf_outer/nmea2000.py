@@ -23,10 +23,10 @@ Angles go from the project's NED convention (yaw clockwise from north, as
 MAVLink) to NMEA 2000's (heading and COG clockwise from true north) without a
 sign change; only the range differs: NMEA 2000 sends [0, 2 pi).
 
-Everything here is pure: :func:`geodetic_from_ned`, :func:`ned_from_geodetic`,
-:func:`target_pgns` and :class:`TargetFixDecoder` (frames and the receive time
-in, fixes out; no clock, no bus). The node reads a bus with the decoder; the
-SITL's :class:`sitl.nmea2000.Nmea2000Publisher` owns a bus and sends.
+Here: the wire's constants, :func:`can_id`, :func:`ned_from_geodetic` and the
+node's :class:`TargetFixDecoder` (frames and the receive time in, fixes out; no
+clock, no bus), all pure. The encoder (``sitl.nmea2000.target_pgns``) and the
+SITL's publisher, which owns a bus and sends, are the simulator's.
 
 A publisher sends heading, rate of turn and COG/SOG before the position, so a
 decoder that emits a fix on each position (129025) combines it with the same
@@ -38,17 +38,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Any, Optional
+from typing import Any, Optional
 
 import can
 import pymap3d
-from nmea2000 import NMEA2000Decoder, NMEA2000Field, NMEA2000Message, create_encoder
+from nmea2000 import NMEA2000Decoder
 from nmea2000.input_formats import N2KFormat
 
 from .errors import MpfError
-
-if TYPE_CHECKING:                   # only a type: anything with the truth's fields will do
-    from sitl.target import TargetTruth
 
 # The unit system given to the codec on both sides: radians and m/s.
 CODEC_UNITS = "si"
@@ -58,7 +55,7 @@ PGN_COG_SOG_RAPID = 129026
 PGN_VESSEL_HEADING = 127250
 PGN_RATE_OF_TURN = 127251
 TARGET_PGNS = (PGN_VESSEL_HEADING, PGN_RATE_OF_TURN, PGN_COG_SOG_RAPID, PGN_POSITION_RAPID)
-"""The order :func:`target_pgns` emits them in: the position last."""
+"""The order ``sitl.nmea2000.target_pgns`` emits them in: the position last."""
 
 # Wire resolutions and ranges (canboat; tests check them against the codec's database).
 LATLON_RES_DEG = 1e-7
@@ -67,7 +64,7 @@ SOG_RES_MS = 0.01
 SOG_MAX_MS = 655.32
 RATE_RES_RADS = 3.125e-8
 RATE_MAX_RADS = 67.108863875
-_ANGLE_RAW_TURN = 62832  # round(2 pi / 1e-4): the raw value that means a full turn
+ANGLE_RAW_TURN = 62832  # round(2 pi / 1e-4): the raw value that means a full turn
 
 SOURCE_ADDRESS_MAX = 251  # 252..253 reserved, 254 null, 255 global (ISO 11783-5)
 SID_MAX = 252  # 253, 254 reserved; 255 "not available"
@@ -82,7 +79,7 @@ class Nmea2000Error(MpfError, ValueError):
 # --------------------------------------------------------------------------- geodesy
 
 
-def _check_origin(origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float) -> None:
+def check_origin(origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float) -> None:
     if not all(math.isfinite(float(v)) for v in (origin_lat_deg, origin_lon_deg, origin_alt_m)):
         raise Nmea2000Error(
             f"origin must be finite, got ({origin_lat_deg}, {origin_lon_deg}, {origin_alt_m})"
@@ -93,25 +90,13 @@ def _check_origin(origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: fl
         )
 
 
-def geodetic_from_ned(
-    origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float, north_m: float, east_m: float
-) -> tuple[float, float]:
-    """WGS84 ``(lat_deg, lon_deg)`` of the point ``(north_m, east_m, down = 0)`` of the
-    local NED frame at the origin (pymap3d ``ned2geodetic``); the altitude is dropped."""
-    _check_origin(origin_lat_deg, origin_lon_deg, origin_alt_m)
-    lat, lon, _alt = pymap3d.ned2geodetic(
-        float(north_m), float(east_m), 0.0, origin_lat_deg, origin_lon_deg, origin_alt_m
-    )
-    return float(lat), float(lon)
-
-
 def ned_from_geodetic(
     origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float, lat_deg: float, lon_deg: float
 ) -> tuple[float, float]:
     """``(north_m, east_m)`` in the local NED frame at the origin of the WGS84 point
     ``(lat_deg, lon_deg)``: where the point's own vertical meets the frame's
     horizontal plane (``down = 0``), so this is the inverse of
-    :func:`geodetic_from_ned` (pymap3d ``geodetic2ned``).
+    ``sitl.nmea2000.geodetic_from_ned`` (pymap3d ``geodetic2ned``).
 
     The plane rises ``d ~ r^2 / 2R`` above the origin's altitude at a distance
     ``r`` (8 cm at 1 km); the point is first taken at the origin's altitude, which
@@ -119,7 +104,7 @@ def ned_from_geodetic(
     ``d (r / R)^2``: 2e-9 m at 5 km, 2e-6 m at 30 km. Projecting the point at the
     origin's altitude straight up instead would be off by ``~ r^3 / 2R^2`` (1 mm at 4 km).
     """
-    _check_origin(origin_lat_deg, origin_lon_deg, origin_alt_m)
+    check_origin(origin_lat_deg, origin_lon_deg, origin_alt_m)
     lat, lon = float(lat_deg), float(lon_deg)
     _n, _e, down_m = pymap3d.geodetic2ned(
         lat, lon, origin_alt_m, origin_lat_deg, origin_lon_deg, origin_alt_m
@@ -133,99 +118,19 @@ def ned_from_geodetic(
 # --------------------------------------------------------------------------- encoding
 
 
-def _check_int(name: str, value: int, lo: int, hi: int) -> int:
+def check_int(name: str, value: int, lo: int, hi: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
         raise Nmea2000Error(f"{name} must be an int in {lo}..{hi}, got {value!r}")
     return value
 
 
-def _angle_on_wire(angle_rad: float) -> float:
-    """``angle_rad`` in [0, 2 pi) at the wire's 1e-4 rad, so rounding never sends 2 pi."""
-    return (round((angle_rad % math.tau) / ANGLE_RES_RAD) % _ANGLE_RAW_TURN) * ANGLE_RES_RAD
-
-
-def _finite_truth(truth: TargetTruth) -> tuple[float, float, float, float, float, float]:
-    try:
-        n, e = (float(v) for v in truth.pos_ned_m)
-        vn, ve = (float(v) for v in truth.vel_ned_ms)
-        values = (n, e, float(truth.yaw_rad), vn, ve, float(truth.yaw_rate_rads))
-    except (TypeError, ValueError) as err:
-        raise Nmea2000Error(f"target truth is not 2D numeric NED: {err}") from err
-    if not all(math.isfinite(v) for v in values) or not math.isfinite(float(truth.t)):
-        raise Nmea2000Error(f"target truth at t = {truth.t} is not finite: {values}")
-    return values
-
-
-# Stateless for single-frame PGNs (its only state is the fast-packet sequence counter).
-_ENCODER = create_encoder(N2KFormat.PYTHON_CAN, units=CODEC_UNITS)
-
-
-def _frame(pgn: int, priority: int, source: int, t: float, **values: Any) -> can.Message:
-    msg = NMEA2000Message(
-        PGN=pgn,
-        priority=priority,
-        source=source,
-        destination=BROADCAST,
-        fields=[NMEA2000Field(id=k, value=v) for k, v in values.items()],
-    )
-    try:
-        (frame,) = _ENCODER.encode(msg)  # single-frame PGNs: exactly one CAN frame
-    except ValueError as err:
-        raise Nmea2000Error(f"PGN {pgn}: {err}") from err
-    frame.timestamp = float(t)  # the sample's time, not a clock read (buses restamp on rx)
-    return frame
-
-
-def target_pgns(
-    truth: TargetTruth,
-    origin: Sequence[float],
-    *,
-    source_address: int = 35,
-    sid: int,
-    priority: int = 2,
-) -> list[can.Message]:
-    """The four CAN frames that carry one target pose, in :data:`TARGET_PGNS` order.
-
-    ``origin`` is the NED frame's geodetic origin ``(lat_deg, lon_deg, alt_m)``.
-    Heading is ``yaw_rad`` in [0, 2 pi) (reference True), COG the direction of
-    ``vel_ned_ms`` (``truth.course_rad``: the yaw when the target is still) and SOG
-    its norm (both COG reference True), rate of turn ``yaw_rate_rads``. The three
-    PGNs with a sequence id carry ``sid`` (0..252), which ties them to one sample.
-
-    Raises :class:`Nmea2000Error` (a ``ValueError``) on a non-finite truth, an
-    origin out of range, a SOG or rate of turn outside the PGN's range, or
-    ``source_address`` / ``sid`` / ``priority`` out of range; nothing is half-sent.
-    """
-    _check_int("source_address", source_address, 0, SOURCE_ADDRESS_MAX)
-    _check_int("sid", sid, 0, SID_MAX)
-    _check_int("priority", priority, 0, 7)
-    if len(origin) != 3:
-        raise Nmea2000Error(f"origin must be (lat_deg, lon_deg, alt_m), got {origin!r}")
-    n, e, yaw, vn, ve, rate = _finite_truth(truth)
-    lat, lon = geodetic_from_ned(*(float(v) for v in origin), n, e)
-    sog = math.hypot(vn, ve)
-    if sog > SOG_MAX_MS:
-        raise Nmea2000Error(f"SOG {sog} m/s exceeds PGN 129026's {SOG_MAX_MS} m/s")
-    if abs(rate) > RATE_MAX_RADS:
-        raise Nmea2000Error(f"rate of turn {rate} rad/s exceeds PGN 127251's {RATE_MAX_RADS}")
-    t = truth.t
-    return [
-        _frame(PGN_VESSEL_HEADING, priority, source_address, t,
-               sid=sid, heading=_angle_on_wire(yaw), reference="True"),
-        _frame(PGN_RATE_OF_TURN, priority, source_address, t, sid=sid, rate=rate),
-        _frame(PGN_COG_SOG_RAPID, priority, source_address, t, sid=sid, cogReference="True",
-               cog=_angle_on_wire(truth.course_rad), sog=sog),
-        _frame(PGN_POSITION_RAPID, priority, source_address, t, latitude=lat, longitude=lon),
-    ]
-
-
 def can_id(pgn: int, source_address: int, priority: int = 2, destination: int = BROADCAST) -> int:
     """The 29-bit CAN id of ``pgn`` (ISO 11783): ``priority << 26 | PGN << 8 | source``
     for a PDU2 (broadcast) PGN; a PDU1 PGN's low byte is replaced by ``destination``."""
-    _check_int("priority", priority, 0, 7)
-    _check_int("pgn", pgn, 0, 0x3FFFF)
-    _check_int("source_address", source_address, 0, 255)
-    _check_int("destination", destination, 0, 255)
+    check_int("priority", priority, 0, 7)
+    check_int("pgn", pgn, 0, 0x3FFFF)
+    check_int("source_address", source_address, 0, 255)
+    check_int("destination", destination, 0, 255)
     if (pgn >> 8) & 0xFF < 240:  # PDU1: addressed, the PS byte is the destination
         pgn = (pgn & 0x3FF00) | destination
     return priority << 26 | pgn << 8 | source_address
@@ -316,7 +221,7 @@ class TargetFixDecoder:
 
     def __init__(self, *, source_address: Optional[int] = None, freshness_s: float = 2.0) -> None:
         if source_address is not None:
-            _check_int("source_address", source_address, 0, SOURCE_ADDRESS_MAX)
+            check_int("source_address", source_address, 0, SOURCE_ADDRESS_MAX)
         if not (isinstance(freshness_s, (int, float)) and math.isfinite(freshness_s)
                 and freshness_s >= 0.0):
             raise Nmea2000Error(f"freshness_s must be finite and >= 0, got {freshness_s!r}")
@@ -416,7 +321,7 @@ def _number(v: Any, lo: float, hi: float) -> float:
 def _true_angle(v: Any, reference: Any) -> float:
     """A true angle in [0, 2 pi); the wire's 2 pi (62832 x 1e-4, sent by some
     devices for north) reads as 0; anything above it is out of range."""
-    angle = _number(v, 0.0, _ANGLE_RAW_TURN * ANGLE_RES_RAD + ANGLE_RES_RAD / 2)
+    angle = _number(v, 0.0, ANGLE_RAW_TURN * ANGLE_RES_RAD + ANGLE_RES_RAD / 2)
     if reference != "True":
         raise _Drop("wrong_reference")
     return angle % math.tau if angle < math.tau else 0.0

@@ -7,7 +7,7 @@
                   [--log-dir DIR] [--dry-run] [--baud 57600]
 
 The first form is the node of one vehicle of a fleet file (the schema of
-``fleet/scenario.py``: its path, gains, neighbours, target and failsafes); the
+``mpf_outer/fleetfile.py``: its path, gains, neighbours, target and failsafes); the
 second builds a one-vehicle fleet from the flags. Connection strings are
 pymavlink's (``udpin:``, ``udpout:``, ``tcp:``, a serial device with ``--baud``).
 Links, each owned by the one thread that reads and writes them all:
@@ -118,16 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _scenario(args):
-    """The fleet file, or a one-vehicle fleet built from the flags (one schema either way)."""
-    from fleet.scenario import (  # the fleet file's one schema
-        load_scenario,
-        scenario_from_dict,
-    )
+    """The fleet file's nodes' part, or a one-vehicle fleet built from the flags (one schema either way)."""
+    from .fleetfile import fleet_nodes_from_dict, load_fleet_nodes
 
     if args.fleet:
         if args.sysid is not None or args.origin is not None:
             raise ConfigError("--sysid / --origin come from the fleet file with --fleet")
-        return load_scenario(args.fleet), None
+        return load_fleet_nodes(args.fleet), None
     if args.sysid is None or args.origin is None or args.connect is None:
         raise ConfigError("give --fleet FLEET.toml --vehicle ID, or --connect, --sysid and --origin")
     rho, obs = {"nominal": (0.0, False), "sliding": (0.2, False), "observer": (0.2, True)}[args.law]
@@ -137,7 +134,7 @@ def _scenario(args):
          "controller": {"rho_ms": rho, "observer": obs},
          "vehicles": [{"id": args.sysid, "connection": args.connect,
                        "path": {"type": "circle", "radius_m": args.radius, "phase_deg": args.phase_deg}}]}
-    return scenario_from_dict(d), args.sysid
+    return fleet_nodes_from_dict(d), args.sysid
 
 
 class Link:
@@ -443,8 +440,7 @@ def _vehicle_ids(text: str | None, scn) -> list:
 
 def open_shells(args, scn, ids, latency=None) -> list:
     """A node and its links per vehicle id (each node speaks as its vehicle, component 191)."""
-    from fleet.nodes import node_for, node_links
-
+    from .fleetfile import node_for, node_links
     from .node import NODE_COMPID
 
     shells = []

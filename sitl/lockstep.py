@@ -27,7 +27,10 @@ and the acks never pass through a fault: time is not a message the sea can
 lose.
 
 ``speedup`` is a ceiling (ticks are not started before their wall-clock
-instant at that speed-up); None runs as fast as the nodes answer.
+instant at that speed-up); None runs as fast as the nodes answer. Time holds
+at the start until every vehicle has a node, at an expected restart until the
+node is back, and once every node has said BYE (the mission is over) until one
+says hello again: a lockstep SITL never runs on alone.
 """
 
 from __future__ import annotations
@@ -285,6 +288,8 @@ class LockstepServer:
                 self.say(f"t={self.t_sim:8.1f} s  lockstep: the node of vehicle {ep.sysid} left")
             return
         if p is None:
+            for old in [a for a, q in parts.items() if not q.waiting]:
+                del parts[old]                   # one node per vehicle: a new one replaces one that went silent
             parts[addr] = Participant(addr, msg.get_srcSystem(), joined_tick=self.tick)
             self.stats.joins[ep.sysid] += 1
             self.say(f"t={self.t_sim:8.1f} s  lockstep: the node of vehicle {ep.sysid} joined ({addr[0]}:{addr[1]})")
@@ -324,6 +329,22 @@ class LockstepServer:
                 self._receive_hub(t)
             else:
                 self._receive(key.data, t, unix)
+
+    def _all_left(self) -> bool:
+        return sum(self.stats.byes.values()) > 0 and not any(self.participants.values())
+
+    def _hold_while_empty(self, sel) -> None:
+        """Every node said BYE: nothing to step for (a mission's end, all nodes stopped). Time resumes
+        when a node says hello, and ends with the SITL (so a SITL never runs on alone past its nodes)."""
+        self.say(f"t={self.t_sim:8.1f} s  lockstep: every node has left; holding until one says hello")
+        self._holding = 1
+        self._publish_clock()
+        w0 = time.monotonic()
+        while not self._stop and not any(self.participants.values()):
+            self._drain(sel, 0.2, self.t_sim, time.time())
+        self._holding = 0
+        self._publish_clock()
+        self._wall_origin += time.monotonic() - w0
 
     def _waiting_for(self) -> list:
         return [p for parts in self.participants.values() for p in parts.values()
@@ -400,6 +421,8 @@ class LockstepServer:
                     before_tick(t)
                 while self.expect and self.expect[0][0] <= t + 1e-9:
                     self._hold_for_nodes(sel, [self.expect.pop(0)[1]], "restarted")
+                if self._all_left():
+                    self._hold_while_empty(sel)
                 unix = time.time()
                 for ep in self.endpoints:
                     ep.entity.advance(t)

@@ -1,18 +1,131 @@
-"""The SITL target on an NMEA 2000 bus: :class:`Nmea2000Publisher` owns a
-python-can bus and sends the target's PGNs (encoded by
-:mod:`mpf_outer.nmea2000`, which also holds the decoder the node uses)."""
+"""The SITL target on an NMEA 2000 bus: :func:`target_pgns` encodes one target pose
+as its four PGNs (pure), and :class:`Nmea2000Publisher` owns a python-can bus and
+sends them. The wire's constants and the node's decoder are :mod:`mpf_outer.nmea2000`'s."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from types import TracebackType
 from typing import Any, Optional
 
 import can
+import pymap3d
+from nmea2000 import NMEA2000Field, NMEA2000Message, create_encoder
+from nmea2000.input_formats import N2KFormat
 
-from mpf_outer.nmea2000 import SID_MAX, SOURCE_ADDRESS_MAX, _check_int, target_pgns
+from mpf_outer.nmea2000 import (
+    ANGLE_RAW_TURN,
+    ANGLE_RES_RAD,
+    BROADCAST,
+    CODEC_UNITS,
+    PGN_COG_SOG_RAPID,
+    PGN_POSITION_RAPID,
+    PGN_RATE_OF_TURN,
+    PGN_VESSEL_HEADING,
+    RATE_MAX_RADS,
+    SID_MAX,
+    SOG_MAX_MS,
+    SOURCE_ADDRESS_MAX,
+    Nmea2000Error,
+    check_int,
+    check_origin,
+)
 
 from .target import TargetTruth
+
+
+def geodetic_from_ned(
+    origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float, north_m: float, east_m: float
+) -> tuple[float, float]:
+    """WGS84 ``(lat_deg, lon_deg)`` of the point ``(north_m, east_m, down = 0)`` of the
+    local NED frame at the origin (pymap3d ``ned2geodetic``); the altitude is dropped."""
+    check_origin(origin_lat_deg, origin_lon_deg, origin_alt_m)
+    lat, lon, _alt = pymap3d.ned2geodetic(
+        float(north_m), float(east_m), 0.0, origin_lat_deg, origin_lon_deg, origin_alt_m
+    )
+    return float(lat), float(lon)
+
+
+def _angle_on_wire(angle_rad: float) -> float:
+    """``angle_rad`` in [0, 2 pi) at the wire's 1e-4 rad, so rounding never sends 2 pi."""
+    return (round((angle_rad % math.tau) / ANGLE_RES_RAD) % ANGLE_RAW_TURN) * ANGLE_RES_RAD
+
+
+def _finite_truth(truth: TargetTruth) -> tuple[float, float, float, float, float, float]:
+    try:
+        n, e = (float(v) for v in truth.pos_ned_m)
+        vn, ve = (float(v) for v in truth.vel_ned_ms)
+        values = (n, e, float(truth.yaw_rad), vn, ve, float(truth.yaw_rate_rads))
+    except (TypeError, ValueError) as err:
+        raise Nmea2000Error(f"target truth is not 2D numeric NED: {err}") from err
+    if not all(math.isfinite(v) for v in values) or not math.isfinite(float(truth.t)):
+        raise Nmea2000Error(f"target truth at t = {truth.t} is not finite: {values}")
+    return values
+
+
+# Stateless for single-frame PGNs (its only state is the fast-packet sequence counter).
+_ENCODER = create_encoder(N2KFormat.PYTHON_CAN, units=CODEC_UNITS)
+
+
+def _frame(pgn: int, priority: int, source: int, t: float, **values: Any) -> can.Message:
+    msg = NMEA2000Message(
+        PGN=pgn,
+        priority=priority,
+        source=source,
+        destination=BROADCAST,
+        fields=[NMEA2000Field(id=k, value=v) for k, v in values.items()],
+    )
+    try:
+        (frame,) = _ENCODER.encode(msg)  # single-frame PGNs: exactly one CAN frame
+    except ValueError as err:
+        raise Nmea2000Error(f"PGN {pgn}: {err}") from err
+    frame.timestamp = float(t)  # the sample's time, not a clock read (buses restamp on rx)
+    return frame
+
+
+def target_pgns(
+    truth: TargetTruth,
+    origin: Sequence[float],
+    *,
+    source_address: int = 35,
+    sid: int,
+    priority: int = 2,
+) -> list[can.Message]:
+    """The four CAN frames that carry one target pose, in :data:`TARGET_PGNS` order.
+
+    ``origin`` is the NED frame's geodetic origin ``(lat_deg, lon_deg, alt_m)``.
+    Heading is ``yaw_rad`` in [0, 2 pi) (reference True), COG the direction of
+    ``vel_ned_ms`` (``truth.course_rad``: the yaw when the target is still) and SOG
+    its norm (both COG reference True), rate of turn ``yaw_rate_rads``. The three
+    PGNs with a sequence id carry ``sid`` (0..252), which ties them to one sample.
+
+    Raises :class:`Nmea2000Error` (a ``ValueError``) on a non-finite truth, an
+    origin out of range, a SOG or rate of turn outside the PGN's range, or
+    ``source_address`` / ``sid`` / ``priority`` out of range; nothing is half-sent.
+    """
+    check_int("source_address", source_address, 0, SOURCE_ADDRESS_MAX)
+    check_int("sid", sid, 0, SID_MAX)
+    check_int("priority", priority, 0, 7)
+    if len(origin) != 3:
+        raise Nmea2000Error(f"origin must be (lat_deg, lon_deg, alt_m), got {origin!r}")
+    n, e, yaw, vn, ve, rate = _finite_truth(truth)
+    lat, lon = geodetic_from_ned(*(float(v) for v in origin), n, e)
+    sog = math.hypot(vn, ve)
+    if sog > SOG_MAX_MS:
+        raise Nmea2000Error(f"SOG {sog} m/s exceeds PGN 129026's {SOG_MAX_MS} m/s")
+    if abs(rate) > RATE_MAX_RADS:
+        raise Nmea2000Error(f"rate of turn {rate} rad/s exceeds PGN 127251's {RATE_MAX_RADS}")
+    t = truth.t
+    return [
+        _frame(PGN_VESSEL_HEADING, priority, source_address, t,
+               sid=sid, heading=_angle_on_wire(yaw), reference="True"),
+        _frame(PGN_RATE_OF_TURN, priority, source_address, t, sid=sid, rate=rate),
+        _frame(PGN_COG_SOG_RAPID, priority, source_address, t, sid=sid, cogReference="True",
+               cog=_angle_on_wire(truth.course_rad), sog=sog),
+        _frame(PGN_POSITION_RAPID, priority, source_address, t, latitude=lat, longitude=lon),
+    ]
+
 
 
 class Nmea2000Publisher:
@@ -35,8 +148,8 @@ class Nmea2000Publisher:
         send_timeout_s: Optional[float] = 0.1,
         **bus_kwargs: Any,
     ) -> None:
-        self.source_address = _check_int("source_address", source_address, 0, SOURCE_ADDRESS_MAX)
-        self.priority = _check_int("priority", priority, 0, 7)
+        self.source_address = check_int("source_address", source_address, 0, SOURCE_ADDRESS_MAX)
+        self.priority = check_int("priority", priority, 0, 7)
         self.send_timeout_s = send_timeout_s
         self._sid = 0
         self._bus: Optional[can.BusABC] = can.Bus(interface=interface, channel=channel, **bus_kwargs)

@@ -120,9 +120,10 @@ def test_a_silent_node_costs_one_bounded_wait_then_rejoins_and_a_bye_is_not_wait
         held = srv.tick
         time.sleep(0.3)
         assert srv.tick == held                      # ...so time waits for its ack of this tick
-        node.send(ls.bye_message())                  # it leaves: time goes on at once, no wait expires
+        node.send(ls.bye_message())                  # it leaves: the tick ends at once, no wait expires...
         time.sleep(0.3)
-        assert srv.tick > held and srv.stats.byes[1] == 1 and srv.stats.timeouts[1] == 1
+        assert srv.tick == held + 1 and srv.stats.byes[1] == 1 and srv.stats.timeouts[1] == 1
+        assert srv._holding                          # ...and with every node gone, time holds for the next
     finally:
         node.close()
 
@@ -164,8 +165,8 @@ def test_a_node_expected_back_holds_time_until_it_says_hello(lockstep_sitl, tmp_
     node = HandNode(ep.port)
     try:
         node.send(ls.hello_message())
-        node.read(0.1)
-        node.send(ls.bye_message())                  # the node goes; time runs on alone...
+        node.read(0.1)                               # the node goes silent (killed); after one bounded
+        #                                              wait time runs on without it...
         t0 = time.monotonic()
         while not (read_clock(clock) or (0, 0.0, False))[2] and time.monotonic() - t0 < 10:
             time.sleep(0.02)
@@ -173,9 +174,10 @@ def test_a_node_expected_back_holds_time_until_it_says_hello(lockstep_sitl, tmp_
         assert holding and t == pytest.approx(1.0)   # ...to 1.0 s, where it waits for the node to come back
         time.sleep(0.3)
         assert srv.t_sim == pytest.approx(1.0)
-        again = HandNode(ep.port)
+        again = HandNode(ep.port)                    # the restarted node: time goes on from where it held
         again.send(ls.hello_message())
         assert again.clocks(again.read(0.3))[0][1] == pytest.approx(1.0)
+        assert list(srv.participants[1]) == [again.sock.getsockname()]    # the silent one is forgotten
         again.close()
     finally:
         node.close()

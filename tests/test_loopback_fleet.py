@@ -67,7 +67,8 @@ def test_three_nodes_over_the_hub_converge_and_agree(tmp_path):
             procs.start(f"node{vid}", ["-m", "mpf_outer.run", "run", "--fleet", fleet, "--vehicle", str(vid),
                                        "--lockstep", "--duration", str(DURATION), "--log-dir", str(logs)])
         outs = {vid: procs.wait(f"node{vid}", 300) for vid in (1, 2, 3)}
-        rc, sitl_out = procs.wait("sitl", 120)
+        procs.children["sitl"].terminate()          # (with every node gone it holds time, and waits to be stopped)
+        rc, sitl_out = procs.wait("sitl", 60)
     assert rc == 0 and "ticks that went on without a node: none" in sitl_out, sitl_out
 
     data = {}

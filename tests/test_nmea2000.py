@@ -42,11 +42,9 @@ from mpf_outer.nmea2000 import (
     TargetFix,
     TargetFixDecoder,
     can_id,
-    geodetic_from_ned,
     ned_from_geodetic,
-    target_pgns,
 )
-from sitl.nmea2000 import Nmea2000Publisher
+from sitl.nmea2000 import Nmea2000Publisher, geodetic_from_ned, target_pgns
 from sitl.target import TargetTruth
 
 ORIGIN = (41.185, -8.705, 0.0)  # Leixoes, Porto

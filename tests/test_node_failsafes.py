@@ -379,7 +379,8 @@ def test_a_nose_to_nose_deadlock_is_broken_by_the_higher_id(sysid, other, gives_
 # -- the target on NMEA 2000 ---------------------------------------------------------------------------
 
 def test_the_target_on_nmea_2000_alone_drives_the_node_onto_its_path():
-    from mpf_outer.nmea2000 import TargetFixDecoder, target_pgns
+    from mpf_outer.nmea2000 import TargetFixDecoder
+    from sitl.nmea2000 import target_pgns
     from mpf_outer.paths import Circle
     lp = Loop()
     lp.engage_by_operator()

@@ -359,7 +359,8 @@ def test_fast_geodesy_matches_pymap3d():
 
 def test_target_broadcasts_its_pose_at_1_hz_on_mavlink_and_for_nmea2000():
     import pymap3d
-    from mpf_outer.nmea2000 import TargetFixDecoder, target_pgns
+    from mpf_outer.nmea2000 import TargetFixDecoder
+    from sitl.nmea2000 import target_pgns
     from sitl.target_link import TargetBroadcaster
     tb = TargetBroadcaster(sysid=100, origin=HOME, period_s=1.0)
     tb.advance(0.0)
