@@ -54,6 +54,7 @@ from .controller import CmpfController, TargetInput
 from .errors import ConfigError
 from .estimator import TargetEstimator
 from .latency import PosePredictor, TimeSync
+from .nodeparts import CommandQueue, EffectCheck, Pose, Say, SeparationGuard, StampMapper, VehicleClock
 from .profiles import PROFILES, Profile, clamp_heading, profile_from_heartbeat, profile_named
 
 STATE_CODES = {"wait_heartbeat": 0, "wait_position": 1, "wait_guided": 2, "engaged": 3, "unsupported": 4}
@@ -63,36 +64,12 @@ STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1, M.MAV_DATA_STREAM_POSITIO
            (M.MAVLINK_MSG_ID_ATTITUDE, 0.1, M.MAV_DATA_STREAM_EXTRA1),
            (M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0, M.MAV_DATA_STREAM_EXTRA3))
 FOLLOW_TARGET_HOLD_S = 5.0      # FOLLOW_TARGET heard within this: the target's GLOBAL_POSITION_INT is ignored
-OTHERS_FRESH_S = 2.0            # another vehicle's position older than this does not count for separation
 ORIGIN_RETRY_S = 5.0            # no EKF origin yet: ask again this often
 NEIGHBOUR_GRACE_PERIODS = 3.0   # waiting for a position: listen this many neighbour periods for the fleet
 CLOCK_GATE_S = 2.0              # a pose whose time_boot_ms is this far off the autopilot's clock is dropped...
 CLOCK_CONFIRM = 5               # ...unless this many in a row agree on a new clock: a reboot (or a clock change)
-DEADLOCK_S = 10.0               # stopped for separation this long: the higher system id turns away
 LATE_STEP_PERIODS = 0.75        # a control step this many periods after its grid instant is late...
 STALE_POSE_PERIODS = 2.0        # ...and one on a pose older than this many periods
-
-
-class StampMapper:
-    """Maps a sender's timestamps onto the node's clock, de-jittered.
-
-    The offset is the smallest ``t_rx - t_sent`` seen over the last ``window``
-    messages: the least-delayed message is the best estimate of the clock
-    offset, and network jitter only ever adds delay. A sender that restarts
-    (its clock jumps back) is re-learnt within one window.
-    """
-
-    def __init__(self, window: int = 30):
-        self._offsets = deque(maxlen=window)
-
-    def __call__(self, t_sent: float, t_rx: float) -> float:
-        self._offsets.append(t_rx - t_sent)
-        return t_sent + min(self._offsets)
-
-    @property
-    def offset(self) -> float | None:
-        """Our clock minus the sender's, or None before the first stamp."""
-        return min(self._offsets) if self._offsets else None
 
 
 @dataclass(frozen=True)
@@ -182,15 +159,6 @@ class NodeStats:
 
 
 @dataclass
-class _Command:
-    command: int
-    params: list
-    on_fail: object = None
-    t_sent: float = -math.inf
-    attempts: int = 0
-
-
-@dataclass
 class NodeCore:
     config: NodeConfig
     controller: CmpfController
@@ -204,7 +172,7 @@ class NodeCore:
         self.vehicle_mode = None
         self.vehicle_armed = False
         self.has_origin = False
-        self.pose = None                    # (t_sample, pos_ned, yaw, vel_ned, yaw rate) of the latest own pose
+        self.pose: Pose | None = None       # the latest own pose
         self.heading_unwrapped_rad = None   # ATTITUDE yaw, unwrapped (for logs)
         self._yaw = None
         self._pose_new = False
@@ -216,12 +184,11 @@ class NodeCore:
         self._next_nb = 0.0
         self._next_op = 0.0
         self._streams_requested = False
-        self._queue: deque = deque()
-        self._pending: _Command | None = None
+        self.commands = CommandQueue(c.vehicle_sysid, c.command_retry_s, c.command_attempts)
         self.log: list = []                 # STATUSTEXT history, for tests and the operator log
         self.errors = deque(maxlen=2000)    # (t, ||e||) of the last setpoints, by the estimate
         self._target_clock = StampMapper()
-        self._vehicle_clock = StampMapper()  # own vehicle's time_boot_ms -> our clock
+        self._vehicle_clock = VehicleClock(CLOCK_GATE_S, CLOCK_CONFIRM)   # own time_boot_ms -> our clock
         self._t_law = -math.inf
         self._fleet_clock = StampMapper()   # own vehicle's SYSTEM_TIME (Unix, fleet time) -> our clock
         self._follow_target_t = -math.inf
@@ -230,22 +197,18 @@ class NodeCore:
         self._missing_said = None
         self.target_lost = False
         self._target_why = None
-        self.others: dict = {}              # sysid -> (t_rx, pos_ned) of other fleet vehicles
-        self._separation = False
-        self._stopped_since = None
-        self._deadlock_said = False
+        self.separation = SeparationGuard(c.vehicle_sysid, c.min_separation_m, c.slow_distance_m,
+                                          self.controller.config.limits.turn_rate_rads)
         self._live_neighbours: set = set()
         self._engaged_t = None
         self._pre_stream_t = None
         self._heading_cmd = None
-        self._check: deque = deque()        # (t, cmd speed, cmd rate, ground speed, yaw rate)
-        self._check_reported = False
+        self.effect = EffectCheck(c.setpoint_check_s)
         self.last_setpoint = None
         self.applied = (0.0, 0.0)           # the speed and yaw rate last sent
         self.timesync = TimeSync()          # the autopilot link's round trip and clock offset
         self.predictor = PosePredictor(max_horizon_s=c.telemetry_timeout_s)
         self.predicted = None               # (t_law, pos, yaw) the last step ran on
-        self._clock_candidate = None        # (offset, count) of poses off the autopilot's clock
         self._may_engage = c.auto_engage    # auto_engage engages once: an operator who takes the vehicle keeps it
         self._wait_pos_t = None             # when the position wait began
 
@@ -256,9 +219,7 @@ class NodeCore:
         half = 0.5 / self.config.control_rate_hz
         ctrl = self._next_ctrl + (-half if self._pose_new else half) if self.state == "engaged" else self._next_ctrl
         due = min(self._next_hb, ctrl) if streaming else self._next_hb
-        if self._pending is not None:
-            due = min(due, self._pending.t_sent + self.config.command_retry_s)
-        return due
+        return min(due, self.commands.next_due)
 
     @property
     def fleet_offset_s(self) -> float | None:
@@ -279,34 +240,20 @@ class NodeCore:
             self.state = state
             self._say(f"mpf: {state}: {why}", severity)
 
+    def _tell(self, said) -> None:
+        for say in said:
+            self._say(say.text, say.severity)
+
     def _enqueue(self, command: int, *params, on_fail=None) -> None:
-        p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        self._queue.append(_Command(command, p, on_fail))
+        self.commands.enqueue(command, *params, on_fail=on_fail)
 
     def _pump_commands(self, t: float) -> None:
-        """One command in flight at a time; resent every ``command_retry_s``, given up after ``command_attempts``."""
-        c = self.config
-        cmd = self._pending
-        if cmd is not None and t - cmd.t_sent >= c.command_retry_s:
-            if cmd.attempts >= c.command_attempts:
-                self._pending = None
-                self._say(f"mpf: command {cmd.command} not acknowledged", M.MAV_SEVERITY_WARNING)
-                if cmd.on_fail is not None:
-                    cmd.on_fail()
-            else:
-                self._send_command(cmd, t)
-        if self._pending is None and self._queue:
-            self._pending = self._queue.popleft()
-            self._send_command(self._pending, t)
-
-    def _send_command(self, cmd: _Command, t: float) -> None:
-        cmd.t_sent = t
-        cmd.attempts += 1
-        self._out.append(M.MAVLink_command_long_message(self.config.vehicle_sysid, 1, cmd.command,
-                                                        cmd.attempts - 1, *cmd.params))
+        out, said = self.commands.pump(t)
+        self._out.extend(out)
+        self._tell(said)
 
     def _busy(self) -> bool:
-        return self._pending is not None or bool(self._queue)
+        return self.commands.busy
 
     # -- input ----------------------------------------------------------------
     def handle(self, msg, t: float) -> None:
@@ -322,7 +269,7 @@ class NodeCore:
                 and (src in c.fleet_sysids or src in c.neighbours):
             fix = ma.pose_from_global_position_int(msg, c.origin)
             if fix is not None:
-                self.others[src] = (t, fix.pos_ned_m[:2])
+                self.separation.heard(src, t, fix.pos_ned_m[:2])
         else:
             self.stats.ignored += 1
 
@@ -372,22 +319,17 @@ class NodeCore:
                 # the pose's own sample time on our clock: through the TIMESYNC offset when the
                 # autopilot answers it, else by the least-delay mapping of time_boot_ms (which takes
                 # the link's fastest delay for part of the offset)
-                t_mapped = self._vehicle_clock(fix.t_s, t)
+                t_mapped = self._vehicle_clock.map(fix.t_s, t)
                 offset = self.timesync.offset_s if self.config.latency_compensation else None
                 t_pose = min(t_mapped if offset is None else fix.t_s + offset, t)
-                self.pose = (t_pose, fix.pos_ned_m[:2], self._yaw, fix.vel_ned_ms[:2], self._achieved[1])
+                self.pose = Pose(t_pose, fix.pos_ned_m[:2], self._yaw, fix.vel_ned_ms[:2], self._achieved[1])
                 self._pose_new = True
                 self._achieved = (math.hypot(fix.vel_ned_ms[0], fix.vel_ned_ms[1]), self._achieved[1])
                 self.stats.poses += 1
         elif kind == "COMMAND_ACK":
-            cmd = self._pending
-            if cmd is None or msg.command != cmd.command or msg.result == M.MAV_RESULT_IN_PROGRESS:
-                return
-            self._pending = None
-            if msg.result != M.MAV_RESULT_ACCEPTED:
-                self._say(f"mpf: command {msg.command} refused ({msg.result})", M.MAV_SEVERITY_WARNING)
-                if cmd.on_fail is not None:
-                    cmd.on_fail()
+            said = self.commands.ack(msg)
+            if said is not None:
+                self._tell([said])
 
     def _from_target(self, kind, msg, t) -> None:
         c = self.config
@@ -454,26 +396,14 @@ class NodeCore:
             self.stats.neighbour_messages += 1
 
     def _on_vehicle_clock(self, t_s: float, t: float) -> bool:
-        """Is a pose stamped ``t_s`` (time_boot_ms) on the autopilot's clock as learnt so far? One that is
-        not (a corrupt or hostile stamp) is dropped, and cannot skew the clock; ``CLOCK_CONFIRM`` in a
-        row that agree on a new clock are believed: behind the old one, the autopilot rebooted."""
-        ref = self._vehicle_clock.offset
-        off = t - t_s
-        if ref is None or abs(off - ref) < CLOCK_GATE_S:
-            self._clock_candidate = None
-            return True
-        cand = self._clock_candidate
-        count = cand[1] + 1 if cand is not None and abs(off - cand[0]) < 0.5 else 1
-        self._clock_candidate = (off if count == 1 else cand[0], count)
-        if count < CLOCK_CONFIRM:
-            return False
-        self._clock_candidate = None
-        if off > ref:                                  # its clock went back: it booted again
+        """Is a pose stamped ``t_s`` (time_boot_ms) on the autopilot's clock (``VehicleClock``)? A reboot
+        starts the node over; a forward jump is re-learnt; a stamp off the clock is dropped."""
+        verdict = self._vehicle_clock.check(t_s, t)
+        if verdict == VehicleClock.REBOOTED:
             self._autopilot_restarted()
-        else:
-            self._vehicle_clock = StampMapper()
+        elif verdict == VehicleClock.JUMPED:
             self._say("mpf: the autopilot's clock jumped; re-learnt", M.MAV_SEVERITY_WARNING)
-        return True
+        return verdict != VehicleClock.DROP
 
     def _autopilot_restarted(self) -> None:
         """Its clock went back: it booted again, with its default streams, no EKF origin yet, and
@@ -487,7 +417,7 @@ class NodeCore:
         self._say("mpf: wait_position: autopilot restarted; asking for its streams again", M.MAV_SEVERITY_WARNING)
         self._streams_requested = False
         self.has_origin = False
-        self._vehicle_clock = StampMapper()
+        self._vehicle_clock = VehicleClock(CLOCK_GATE_S, CLOCK_CONFIRM)
         self.timesync = TimeSync()
         self.predictor.clear()
         self.pose = None
@@ -512,7 +442,7 @@ class NodeCore:
             ts = self.timesync.request(t)
             if ts is not None:
                 self._out.append(ts)
-        fresh = self.pose is not None and t - self.pose[0] <= c.telemetry_timeout_s
+        fresh = self.pose is not None and t - self.pose.t_s <= c.telemetry_timeout_s
         if self.state == "wait_position":
             if self._wait_pos_t is None:
                 self._wait_pos_t = t
@@ -561,9 +491,8 @@ class NodeCore:
                 self._say(f"mpf: joined the formation at gamma {self.controller.gamma:.1f} m")
             self.stats.engagements += 1
             self._engaged_t = t
-            self._heading_cmd = self.pose[2]
-            self._check.clear()
-            self._check_reported = False
+            self._heading_cmd = self.pose.yaw_rad
+            self.effect.engaged(t)
             self._last_ctrl = -math.inf
             self._next_ctrl = t
         # One step per control period, on the grid _next_ctrl: a new pose arriving within half a
@@ -578,7 +507,7 @@ class NodeCore:
         if (self._pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period:
             new_pose = self._pose_new
             self.stats.control_steps += 1
-            if t - g > LATE_STEP_PERIODS * period or t - self.pose[0] > STALE_POSE_PERIODS * period:
+            if t - g > LATE_STEP_PERIODS * period or t - self.pose.t_s > STALE_POSE_PERIODS * period:
                 self.stats.late_steps += 1       # a starved loop (wall clock): the run is not the controller's
             if self._last_ctrl > -math.inf:
                 self.stats.engaged_s += min(t - self._last_ctrl, 2.0 * period)
@@ -608,7 +537,7 @@ class NodeCore:
                 self._pre_stream_t = t
             if t + 1e-9 >= self._next_ctrl:
                 self._next_ctrl = t + 1.0 / c.control_rate_hz
-                self._send(t, 0.0, 0.0, heading=self.pose[2])
+                self._send(t, 0.0, 0.0, heading=self.pose.yaw_rad)
         else:
             self._pre_stream_t = None
         if not self._may_engage or self._busy() or not fresh:
@@ -675,14 +604,18 @@ class NodeCore:
         if sp.e_body_m:
             self.errors.append((t, math.hypot(*sp.e_body_m)))
         speed, rate = sp.speed_ms, sp.yaw_rate_rads
-        factor, rate = self._separation_step(t, pos_meas, yaw_meas, rate)
+        factor, rate, said = self.separation.step(t, pos_meas, yaw_meas, rate)
+        self._tell(said)
         if factor < 1.0:
             self.stats.separation_steps += 1
             speed = speed * factor
             self.controller.applied(speed, (rate,))      # the observer must see what was really sent
         self._heading_cmd = clamp_heading(self._heading_cmd + rate / self.config.control_rate_hz, yaw)
         if self._send(t, speed, rate, heading=self._heading_cmd):
-            self._check_effect(t, speed, rate)
+            said = self.effect.add(t, speed, rate, self._achieved)
+            if said is not None:
+                self.stats.ignored_setpoint_reports += 1
+                self._tell([said])
         self._report_neighbours(t)
 
     def _send(self, t: float, speed: float, rate: float, heading: float) -> bool:
@@ -699,73 +632,6 @@ class NodeCore:
         return True
 
     # -- failsafes and reports ---------------------------------------------------
-    def _separation_step(self, t: float, pos, yaw: float, rate: float) -> tuple[float, float]:
-        """The speed factor (1 free, 0 stopped) and the yaw rate, for the nearest fleet vehicle ahead.
-
-        Only a vehicle ahead (within 90 degrees of our heading) makes us yield, by distance:
-        slower below ``slow_distance_m``, stopped below ``min_separation_m``. A stopped vehicle
-        may still turn in place as the law asks. Two vehicles stopped nose to nose for
-        ``DEADLOCK_S`` would wait for ever: the one with the higher system id then turns away
-        from the other until it is no longer ahead, and drives off.
-        """
-        c = self.config
-        if c.min_separation_m <= 0.0:
-            return 1.0, rate
-        fwd = (math.cos(yaw), math.sin(yaw))
-        nearest, nearest_id, bearing = math.inf, None, 0.0
-        for sysid, (t_rx, p) in self.others.items():
-            if t - t_rx > OTHERS_FRESH_S:
-                continue
-            dn, de = float(p[0] - pos[0]), float(p[1] - pos[1])
-            d = math.hypot(dn, de)
-            if dn * fwd[0] + de * fwd[1] > 0.0 and d < nearest:
-                nearest, nearest_id = d, sysid
-                bearing = math.remainder(math.atan2(de, dn) - yaw, 2.0 * math.pi)
-        lo, hi = c.min_separation_m, c.slow_distance_m
-        factor = 1.0 if nearest >= hi else 0.0 if nearest <= lo else (nearest - lo) / (hi - lo)
-        if (factor < 1.0) != self._separation:
-            self._separation = factor < 1.0
-            if self._separation:
-                self._say(f"mpf: separation {nearest:.1f} m: slowing", M.MAV_SEVERITY_WARNING)
-            else:
-                self._say("mpf: separation restored")
-        if factor > 0.0:
-            self._stopped_since = None
-            return factor, rate
-        if self._stopped_since is None:
-            self._stopped_since = t
-        if t - self._stopped_since > DEADLOCK_S and self.config.vehicle_sysid > nearest_id:
-            if not self._deadlock_said:
-                self._deadlock_said = True
-                self._say(f"mpf: stopped {DEADLOCK_S:.0f} s nose to nose with {nearest_id}: turning away",
-                          M.MAV_SEVERITY_WARNING)
-            turn = self.controller.config.limits.turn_rate_rads
-            return 0.0, -turn if bearing > 0.0 else turn
-        return 0.0, rate
-
-    def _check_effect(self, t: float, speed: float, rate: float) -> None:
-        """Guided setpoints are never acknowledged: compare what the vehicle does with what it is told."""
-        c = self.config
-        self._check.append((t, speed, rate, *self._achieved))
-        while self._check and self._check[0][0] < t - c.setpoint_check_s:
-            self._check.popleft()
-        if self._check_reported or t - self._engaged_t < 2.0 * c.setpoint_check_s:
-            return
-        # judged only over a window in which the command asked for motion throughout (a vehicle
-        # accelerating from a stop is not ignoring anything)
-        rows = np.array(self._check)
-        cmd_v, cmd_r = rows[:, 1].mean(), np.abs(rows[:, 2]).mean()
-        ach_v, ach_r = rows[:, 3].mean(), np.abs(rows[:, 4]).mean()
-        what = []
-        if rows[:, 1].min() > 0.5 and ach_v < 0.3 * cmd_v:
-            what.append(f"speed {ach_v:.2f}/{cmd_v:.2f} m/s")
-        if np.abs(rows[:, 2]).min() > 0.1 and ach_r < 0.3 * cmd_r:
-            what.append(f"turn {ach_r:.2f}/{cmd_r:.2f} rad/s")
-        if what:
-            self._check_reported = True
-            self.stats.ignored_setpoint_reports += 1
-            self._say("mpf: vehicle ignores setpoints: " + ", ".join(what), M.MAV_SEVERITY_WARNING)
-
     def _report_neighbours(self, t: float) -> None:
         live = set(self.controller.neighbours.estimates(t))
         for j in sorted(self._live_neighbours - live):

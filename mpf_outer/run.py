@@ -70,7 +70,7 @@ def _csv_row(t: float, node) -> list:
     e = sp.e_body_m or (nan,) * 2
     d_v = sp.d_v_hat_ned_ms or (nan,) * 2
     d_w = sp.d_w_hat_rads or (nan,)
-    pos = node.pose[1] if node.pose is not None else (nan, nan)
+    pos = node.pose.pos_ned_m if node.pose is not None else (nan, nan)
     est = node.estimator.estimate(t)
     tgt = (nan,) * 6 if est is None else (*est.pos_ned_m[:2], est.yaw_rad, *est.vel_ned_ms[:2], est.yaw_rate_rads)
     speed, rate = node.applied
@@ -79,7 +79,7 @@ def _csv_row(t: float, node) -> list:
     return [f"{t:.3f}", t_fleet, node.state, sp.mode, speed, rate, sp.law_speed_ms,
             (sp.law_rates_rads or (nan,))[-1], e[0], e[1], sp.gamma, sp.gamma_dot, sp.v_r, sp.g_e,
             sp.g_w, d_v[0], d_v[1], d_w[-1], int(sp.saturated), pos[0], pos[1], node.heading_unwrapped_rad,
-            *tgt, len(node.controller.neighbours.estimates(t)), int(node._separation)]
+            *tgt, len(node.controller.neighbours.estimates(t)), int(node.separation.active)]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -375,7 +375,7 @@ class NodeShell:
         node = self.node
         try:
             if node.state == "engaged" and self.dry is None:     # one zero setpoint on the way out
-                zero = node.profile.setpoint(0.0, 0.0, node.pose[2], int(t * 1000), self.vid)
+                zero = node.profile.setpoint(0.0, 0.0, node.pose.yaw_rad, int(t * 1000), self.vid)
                 self.links["vehicle"].conn.mav.send(zero)
                 if self.tlog is not None:
                     self.tlog.write(zero.get_msgbuf())

@@ -308,7 +308,7 @@ def test_other_systems_and_components_on_the_link_are_ignored():
     lp.inject = lambda t: other([hold, gpi]) + gcs([hold, gpi])
     lp.run(60.0)
     assert lp.node.state == "engaged" and lp.node.vehicle_mode == 15
-    assert lp.node.stats.ignored >= 4 * 3000 and not lp.node.others
+    assert lp.node.stats.ignored >= 4 * 3000 and not lp.node.separation.others
     assert _setpoints(lp) == _setpoints(clean) and len(_setpoints(lp)) > 500
 
 
@@ -354,16 +354,15 @@ def test_two_vehicles_nose_to_nose_stop_turn_in_place_and_part():
 @pytest.mark.parametrize("sysid, other, gives_way", [(2, 1, True), (1, 2, False)])
 def test_a_nose_to_nose_deadlock_is_broken_by_the_higher_id(sysid, other, gives_way):
     # both laws point at each other (rate 0): only the tie-break can part them
-    from mpf_outer.node import DEADLOCK_S, NodeCore
-    lp = Loop()
-    node = NodeCore(NodeConfig(vehicle_sysid=sysid, target_sysid=100, origin=ORIGIN, fleet_sysids=(1, 2),
-                               min_separation_m=3.0), lp.node.controller, lp.node.estimator)
+    from mpf_outer.nodeparts import DEADLOCK_S, SeparationGuard
+    guard = SeparationGuard(sysid, min_m=3.0, slow_m=6.0, turn_rate_rads=1.0)
     pos, yaw = np.array([0.0, 0.0]), 0.0
-    rates = []
+    rates, said = [], []
     for k in range(200):
         t = 0.1 * k
-        node.others[other] = (t, np.array([2.0, 0.3]))      # 2 m ahead, a little to the right
-        factor, rate = node._separation_step(t, pos, yaw, 0.0)
+        guard.heard(other, t, np.array([2.0, 0.3]))          # 2 m ahead, a little to the right
+        factor, rate, s = guard.step(t, pos, yaw, 0.0)
+        said += [x.text for x in s]
         assert factor == 0.0
         rates.append((t, rate))
     before = [r for t, r in rates if t <= DEADLOCK_S]
@@ -371,7 +370,7 @@ def test_a_nose_to_nose_deadlock_is_broken_by_the_higher_id(sysid, other, gives_
     assert all(r == 0.0 for r in before)
     if gives_way:
         assert all(r == -1.0 for r in after)                 # away from the other (it is to the right)
-        assert any("nose to nose with 1: turning away" in s for s in node.log)
+        assert any("nose to nose with 1: turning away" in s for s in said)
     else:
         assert all(r == 0.0 for r in after)                  # the lower id waits for the other to leave
 

@@ -1,0 +1,276 @@
+"""The parts :class:`mpf_outer.node.NodeCore` is made of, each one job, pure (values and ``t`` in,
+values out; no clock, no socket) and tested on its own:
+
+* :class:`Pose`: the vehicle's own pose as the node last heard it;
+* :class:`StampMapper` and :class:`VehicleClock`: a sender's stamps on the node's clock, and the
+  autopilot's boot clock with its reboot and forged-stamp detection;
+* :class:`CommandQueue`: COMMAND_LONGs one at a time, retried, acknowledged or given up;
+* :class:`SeparationGuard`: slowing and stopping for a fleet vehicle ahead, and the nose-to-nose rule;
+* :class:`EffectCheck`: does the vehicle do what its guided setpoints tell it?
+
+What a part has to say to the operator it returns as :class:`Say` values; the node sends them
+as STATUSTEXT (and its log).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+
+class Say(NamedTuple):
+    text: str
+    severity: int = M.MAV_SEVERITY_INFO
+
+
+class Pose(NamedTuple):
+    """The vehicle's own pose: its sample time on the node's clock, NED position, yaw, ground
+    velocity and yaw rate."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    yaw_rad: float
+    vel_ned_ms: np.ndarray
+    yaw_rate_rads: float
+
+
+# -- clocks -------------------------------------------------------------------------
+
+class StampMapper:
+    """Maps a sender's timestamps onto the node's clock, de-jittered.
+
+    The offset is the smallest ``t_rx - t_sent`` seen over the last ``window``
+    messages: the least-delayed message is the best estimate of the clock
+    offset, and network jitter only ever adds delay. A sender that restarts
+    (its clock jumps back) is re-learnt within one window.
+    """
+
+    def __init__(self, window: int = 30):
+        self._offsets = deque(maxlen=window)
+
+    def __call__(self, t_sent: float, t_rx: float) -> float:
+        self._offsets.append(t_rx - t_sent)
+        return t_sent + min(self._offsets)
+
+    @property
+    def offset(self) -> float | None:
+        """Our clock minus the sender's, or None before the first stamp."""
+        return min(self._offsets) if self._offsets else None
+
+
+class VehicleClock:
+    """The autopilot's boot clock (``time_boot_ms``) on the node's clock.
+
+    :meth:`check` judges a pose's stamp against the clock learnt so far: one off by more than
+    ``gate_s`` (a corrupt or hostile stamp) is dropped and cannot skew the clock; ``confirm`` in
+    a row that agree on a new clock are believed: behind the old one, the autopilot rebooted;
+    ahead of it, its clock jumped (re-learnt).
+    """
+
+    OK, DROP, REBOOTED, JUMPED = "ok", "drop", "rebooted", "jumped"
+
+    def __init__(self, gate_s: float = 2.0, confirm: int = 5):
+        self.gate_s, self.confirm = gate_s, confirm
+        self.mapper = StampMapper()
+        self._candidate = None           # (offset, count) of stamps off the clock
+
+    @property
+    def offset(self) -> float | None:
+        return self.mapper.offset
+
+    def map(self, t_s: float, t: float) -> float:
+        """The stamp ``t_s`` on the node's clock (least-delay mapping)."""
+        return self.mapper(t_s, t)
+
+    def check(self, t_s: float, t: float) -> str:
+        ref = self.mapper.offset
+        off = t - t_s
+        if ref is None or abs(off - ref) < self.gate_s:
+            self._candidate = None
+            return self.OK
+        cand = self._candidate
+        count = cand[1] + 1 if cand is not None and abs(off - cand[0]) < 0.5 else 1
+        self._candidate = (off if count == 1 else cand[0], count)
+        if count < self.confirm:
+            return self.DROP
+        self._candidate = None
+        self.mapper = StampMapper()
+        return self.REBOOTED if off > ref else self.JUMPED
+
+
+# -- commands -----------------------------------------------------------------------
+
+@dataclass
+class Command:
+    command: int
+    params: list
+    on_fail: object = None
+    t_sent: float = -math.inf
+    attempts: int = 0
+
+
+class CommandQueue:
+    """COMMAND_LONGs to the autopilot, one in flight at a time: resent every ``retry_s`` (with
+    ``confirmation`` counting up), given up after ``attempts``; an ACK other than ACCEPTED (or
+    IN_PROGRESS) fails it. A failed command's ``on_fail`` is called, and :meth:`pump` and
+    :meth:`ack` say why."""
+
+    def __init__(self, target_sysid: int, retry_s: float = 1.0, attempts: int = 3):
+        self.target_sysid, self.retry_s, self.attempts = target_sysid, retry_s, attempts
+        self._queue: deque = deque()
+        self.pending: Command | None = None
+
+    def enqueue(self, command: int, *params, on_fail=None) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self._queue.append(Command(command, p, on_fail))
+
+    @property
+    def busy(self) -> bool:
+        return self.pending is not None or bool(self._queue)
+
+    @property
+    def next_due(self) -> float:
+        return math.inf if self.pending is None else self.pending.t_sent + self.retry_s
+
+    def pump(self, t: float) -> tuple[list, list]:
+        """(messages to send, :class:`Say` s) at ``t``: a resend or a give-up, then the next command."""
+        out, said = [], []
+        cmd = self.pending
+        if cmd is not None and t - cmd.t_sent >= self.retry_s:
+            if cmd.attempts >= self.attempts:
+                self.pending = None
+                said.append(Say(f"mpf: command {cmd.command} not acknowledged", M.MAV_SEVERITY_WARNING))
+                if cmd.on_fail is not None:
+                    cmd.on_fail()
+            else:
+                out.append(self._send(cmd, t))
+        if self.pending is None and self._queue:
+            self.pending = self._queue.popleft()
+            out.append(self._send(self.pending, t))
+        return out, said
+
+    def _send(self, cmd: Command, t: float):
+        cmd.t_sent = t
+        cmd.attempts += 1
+        return M.MAVLink_command_long_message(self.target_sysid, 1, cmd.command, cmd.attempts - 1, *cmd.params)
+
+    def ack(self, msg) -> Say | None:
+        """A COMMAND_ACK from the autopilot: the command in flight is done (or failed: said)."""
+        cmd = self.pending
+        if cmd is None or msg.command != cmd.command or msg.result == M.MAV_RESULT_IN_PROGRESS:
+            return None
+        self.pending = None
+        if msg.result == M.MAV_RESULT_ACCEPTED:
+            return None
+        if cmd.on_fail is not None:
+            cmd.on_fail()
+        return Say(f"mpf: command {msg.command} refused ({msg.result})", M.MAV_SEVERITY_WARNING)
+
+
+# -- failsafes -----------------------------------------------------------------------
+
+OTHERS_FRESH_S = 2.0            # another vehicle's position older than this does not count for separation
+DEADLOCK_S = 10.0               # stopped for separation this long: the higher system id turns away
+
+
+class SeparationGuard:
+    """The speed factor (1 free, 0 stopped) and the yaw rate, for the nearest fleet vehicle ahead.
+
+    Only a vehicle ahead (within 90 degrees of our heading) makes us yield, by distance:
+    slower below ``slow_m``, stopped below ``min_m``. A stopped vehicle may still turn in place
+    as the law asks. Two vehicles stopped nose to nose for ``DEADLOCK_S`` would wait for ever:
+    the one with the higher system id then turns away from the other until it is no longer
+    ahead, and drives off.
+    """
+
+    def __init__(self, sysid: int, min_m: float, slow_m: float, turn_rate_rads: float):
+        self.sysid, self.min_m, self.slow_m, self.turn_rate_rads = sysid, min_m, slow_m, turn_rate_rads
+        self.others: dict = {}              # sysid -> (t_rx, pos_ned) of other fleet vehicles
+        self.active = False                 # slowing or stopped now
+        self._stopped_since = None
+        self._deadlock_said = False
+
+    def heard(self, sysid: int, t: float, pos_ned_m) -> None:
+        self.others[sysid] = (t, pos_ned_m)
+
+    def step(self, t: float, pos, yaw: float, rate: float) -> tuple[float, float, list]:
+        """(speed factor, yaw rate, :class:`Say` s) at ``t`` for our ``pos`` and ``yaw``."""
+        if self.min_m <= 0.0:
+            return 1.0, rate, []
+        said = []
+        fwd = (math.cos(yaw), math.sin(yaw))
+        nearest, nearest_id, bearing = math.inf, None, 0.0
+        for sysid, (t_rx, p) in self.others.items():
+            if t - t_rx > OTHERS_FRESH_S:
+                continue
+            dn, de = float(p[0] - pos[0]), float(p[1] - pos[1])
+            d = math.hypot(dn, de)
+            if dn * fwd[0] + de * fwd[1] > 0.0 and d < nearest:
+                nearest, nearest_id = d, sysid
+                bearing = math.remainder(math.atan2(de, dn) - yaw, 2.0 * math.pi)
+        lo, hi = self.min_m, self.slow_m
+        factor = 1.0 if nearest >= hi else 0.0 if nearest <= lo else (nearest - lo) / (hi - lo)
+        if (factor < 1.0) != self.active:
+            self.active = factor < 1.0
+            said.append(Say(f"mpf: separation {nearest:.1f} m: slowing", M.MAV_SEVERITY_WARNING) if self.active
+                        else Say("mpf: separation restored"))
+        if factor > 0.0:
+            self._stopped_since = None
+            return factor, rate, said
+        if self._stopped_since is None:
+            self._stopped_since = t
+        if t - self._stopped_since > DEADLOCK_S and self.sysid > nearest_id:
+            if not self._deadlock_said:
+                self._deadlock_said = True
+                said.append(Say(f"mpf: stopped {DEADLOCK_S:.0f} s nose to nose with {nearest_id}: turning away",
+                                M.MAV_SEVERITY_WARNING))
+            return 0.0, (-self.turn_rate_rads if bearing > 0.0 else self.turn_rate_rads), said
+        return 0.0, rate, said
+
+
+class EffectCheck:
+    """Guided setpoints are never acknowledged: compare what the vehicle does with what it is told.
+
+    Over a sliding ``window_s``, judged only once engaged for two windows and only over a window
+    in which the command asked for motion throughout (a vehicle accelerating from a stop is not
+    ignoring anything): achieved speed or turn rate under 30 % of the commanded is reported, once
+    per engagement.
+    """
+
+    def __init__(self, window_s: float = 5.0):
+        self.window_s = window_s
+        self._rows: deque = deque()          # (t, cmd speed, cmd rate, ground speed, yaw rate)
+        self._since = 0.0
+        self.reported = False
+
+    def engaged(self, t: float) -> None:
+        self._rows.clear()
+        self._since, self.reported = t, False
+
+    def add(self, t: float, speed: float, rate: float, achieved: tuple) -> Say | None:
+        self._rows.append((t, speed, rate, *achieved))
+        while self._rows and self._rows[0][0] < t - self.window_s:
+            self._rows.popleft()
+        if self.reported or t - self._since < 2.0 * self.window_s:
+            return None
+        rows = np.array(self._rows)
+        cmd_v, cmd_r = rows[:, 1].mean(), np.abs(rows[:, 2]).mean()
+        ach_v, ach_r = rows[:, 3].mean(), np.abs(rows[:, 4]).mean()
+        what = []
+        if rows[:, 1].min() > 0.5 and ach_v < 0.3 * cmd_v:
+            what.append(f"speed {ach_v:.2f}/{cmd_v:.2f} m/s")
+        if np.abs(rows[:, 2]).min() > 0.1 and ach_r < 0.3 * cmd_r:
+            what.append(f"turn {ach_r:.2f}/{cmd_r:.2f} rad/s")
+        if not what:
+            return None
+        self.reported = True
+        return Say("mpf: vehicle ignores setpoints: " + ", ".join(what), M.MAV_SEVERITY_WARNING)
+
+
+__all__ = ["Say", "Pose", "StampMapper", "VehicleClock", "Command", "CommandQueue", "SeparationGuard",
+           "EffectCheck", "OTHERS_FRESH_S", "DEADLOCK_S"]
