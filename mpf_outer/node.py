@@ -444,33 +444,46 @@ class NodeCore:
                 self._out.append(ts)
         fresh = self.pose is not None and t - self.pose.t_s <= c.telemetry_timeout_s
         if self.state == "wait_position":
-            if self._wait_pos_t is None:
-                self._wait_pos_t = t
-            # a node that (re)starts into a running fleet listens for its neighbours' path variable
-            # a few periods first, so that it joins the formation where it is (a whole fleet starting
-            # together hears nobody, since nodes speak once engaged, and goes ahead after the grace)
-            heard = bool(self.controller.neighbours.estimates(t)) or \
-                t - self._wait_pos_t >= NEIGHBOUR_GRACE_PERIODS * c.neighbour_period_s
-            missing = [what for what, ok in (
-                ("neighbours", not c.neighbours or heard),
-                ("position", fresh), ("EKF origin", self.has_origin),
-                ("SYSTEM_TIME", not c.neighbours or self.fleet_offset_s is not None),
-                ("target", self._target_valid(t)[0] is not None)) if not ok]
-            if not self.has_origin and not self._busy() and t - self._origin_asked > ORIGIN_RETRY_S:
-                # the origin is sent once, on request: a lost reply (or a lost request) is asked again
-                self._origin_asked = t
-                self._enqueue(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-            if not missing:
-                self._set_state("wait_guided", "position, EKF origin, time and target valid")
-            elif self._waiting_since is None:
-                self._waiting_since = t
-            elif t - self._waiting_since > 10.0 and missing != self._missing_said:
-                self._missing_said = missing
-                self._say("mpf: waiting for " + ", ".join(missing), M.MAV_SEVERITY_NOTICE)
-            return
+            self._wait_position(t, fresh)
+        elif self._guided_and_fresh(t, fresh):
+            if self.state != "engaged":
+                self._engage(t)
+            self._control_grid(t)
+            self._operator_values(t)
+            self._neighbour_value(t)
+
+    def _wait_position(self, t: float, fresh: bool) -> None:
+        """Until position, EKF origin, fleet time and target are valid (and the neighbours heard)."""
+        c = self.config
+        if self._wait_pos_t is None:
+            self._wait_pos_t = t
+        # a node that (re)starts into a running fleet listens for its neighbours' path variable
+        # a few periods first, so that it joins the formation where it is (a whole fleet starting
+        # together hears nobody, since nodes speak once engaged, and goes ahead after the grace)
+        heard = bool(self.controller.neighbours.estimates(t)) or \
+            t - self._wait_pos_t >= NEIGHBOUR_GRACE_PERIODS * c.neighbour_period_s
+        missing = [what for what, ok in (
+            ("neighbours", not c.neighbours or heard),
+            ("position", fresh), ("EKF origin", self.has_origin),
+            ("SYSTEM_TIME", not c.neighbours or self.fleet_offset_s is not None),
+            ("target", self._target_valid(t)[0] is not None)) if not ok]
+        if not self.has_origin and not self._busy() and t - self._origin_asked > ORIGIN_RETRY_S:
+            # the origin is sent once, on request: a lost reply (or a lost request) is asked again
+            self._origin_asked = t
+            self._enqueue(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        if not missing:
+            self._set_state("wait_guided", "position, EKF origin, time and target valid")
+        elif self._waiting_since is None:
+            self._waiting_since = t
+        elif t - self._waiting_since > 10.0 and missing != self._missing_said:
+            self._missing_said = missing
+            self._say("mpf: waiting for " + ", ".join(missing), M.MAV_SEVERITY_NOTICE)
+
+    def _guided_and_fresh(self, t: float, fresh: bool) -> bool:
+        """In the guided mode, armed, with fresh telemetry? If not: stop streaming (once), say why,
+        and take the engage steps the profile and ``auto_engage`` call for."""
         prof = self.profile
-        guided = prof.is_guided(self.vehicle_mode) and self.vehicle_armed
-        if not guided:
+        if not (prof.is_guided(self.vehicle_mode) and self.vehicle_armed):
             if self.state == "engaged":
                 self._set_state("wait_guided", f"vehicle left {prof.guided_name} (mode {self.vehicle_mode}); "
                                 f"setpoints stopped")
@@ -479,45 +492,50 @@ class NodeCore:
                     self._may_engage = False
                     self._say(f"mpf: the operator has the vehicle; select {prof.guided_name} to hand it back")
             self._engage_step(t, fresh)
-            return
+            return False
         if not fresh:
             if self.state == "engaged":
                 self._set_state("wait_guided", "own telemetry stale; setpoints stopped", M.MAV_SEVERITY_WARNING)
                 self.controller.reset()
-            return
-        if self.state != "engaged":
-            self._set_state("engaged", f"{prof.guided_name} and armed: streaming setpoints")
-            if self.controller.join_formation(t):
-                self._say(f"mpf: joined the formation at gamma {self.controller.gamma:.1f} m")
-            self.stats.engagements += 1
-            self._engaged_t = t
-            self._heading_cmd = self.pose.yaw_rad
-            self.effect.engaged(t)
-            self._last_ctrl = -math.inf
-            self._next_ctrl = t
-        # One step per control period, on the grid _next_ctrl: a new pose arriving within half a
-        # period of the grid instant takes it at once, and without one the step is taken half a
-        # period late with the latest pose. The grid is phase-locked to the poses (each pose-driven
-        # step moves it by half the pose's offset, at most a tenth of a period), so poses come to
-        # arrive on it and the pose-to-setpoint latency is one computation; a pose stream faster
-        # than the control rate is decimated. The grid keeps the rate when the loop wakes late; a
-        # stall of more than a period restarts it.
-        period = 1.0 / c.control_rate_hz
+            return False
+        return True
+
+    def _engage(self, t: float) -> None:
+        self._set_state("engaged", f"{self.profile.guided_name} and armed: streaming setpoints")
+        if self.controller.join_formation(t):
+            self._say(f"mpf: joined the formation at gamma {self.controller.gamma:.1f} m")
+        self.stats.engagements += 1
+        self._engaged_t = t
+        self._heading_cmd = self.pose.yaw_rad
+        self.effect.engaged(t)
+        self._last_ctrl = -math.inf
+        self._next_ctrl = t
+
+    def _control_grid(self, t: float) -> None:
+        """One step per control period, on the grid ``_next_ctrl``.
+
+        A new pose arriving within half a period of the grid instant takes it at once, and without
+        one the step is taken half a period late with the latest pose. The grid is phase-locked to
+        the poses (each pose-driven step moves it by half the pose's offset, at most a tenth of a
+        period), so poses come to arrive on it and the pose-to-setpoint latency is one computation;
+        a pose stream faster than the control rate is decimated. The grid keeps the rate when the
+        loop wakes late; a stall of more than a period restarts it.
+        """
+        period = 1.0 / self.config.control_rate_hz
         g = self._next_ctrl
-        if (self._pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period:
-            new_pose = self._pose_new
-            self.stats.control_steps += 1
-            if t - g > LATE_STEP_PERIODS * period or t - self.pose.t_s > STALE_POSE_PERIODS * period:
-                self.stats.late_steps += 1       # a starved loop (wall clock): the run is not the controller's
-            if self._last_ctrl > -math.inf:
-                self.stats.engaged_s += min(t - self._last_ctrl, 2.0 * period)
-            lock = max(-0.1 * period, min(0.1 * period, 0.5 * (t - g))) if new_pose else 0.0
-            self._pose_new = False
-            self._last_ctrl = t
-            self._next_ctrl = g + period + lock if t < g + 1.5 * period else t + period
-            self._control(t, new_pose)
-        self._operator_values(t)
-        self._neighbour_value(t)
+        if not ((self._pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period):
+            return
+        new_pose = self._pose_new
+        self.stats.control_steps += 1
+        if t - g > LATE_STEP_PERIODS * period or t - self.pose.t_s > STALE_POSE_PERIODS * period:
+            self.stats.late_steps += 1       # a starved loop (wall clock): the run is not the controller's
+        if self._last_ctrl > -math.inf:
+            self.stats.engaged_s += min(t - self._last_ctrl, 2.0 * period)
+        lock = max(-0.1 * period, min(0.1 * period, 0.5 * (t - g))) if new_pose else 0.0
+        self._pose_new = False
+        self._last_ctrl = t
+        self._next_ctrl = g + period + lock if t < g + 1.5 * period else t + period
+        self._control(t, new_pose)
 
     def _request_streams(self) -> None:
         self._streams_requested = True
