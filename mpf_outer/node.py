@@ -184,7 +184,9 @@ class NodeCore:
         self._next_nb = 0.0
         self._next_op = 0.0
         self._streams_requested = False
-        self.commands = CommandQueue(c.vehicle_sysid, c.command_retry_s, c.command_attempts)
+        self.commands = CommandQueue(c.vehicle_sysid, c.command_retry_s, c.command_attempts,
+                                     emit=lambda m: self._out.append(m),
+                                     say=lambda s: self._say(s.text, s.severity))
         self.log: list = []                 # STATUSTEXT history, for tests and the operator log
         self.errors = deque(maxlen=2000)    # (t, ||e||) of the last setpoints, by the estimate
         self._target_clock = StampMapper()
@@ -248,9 +250,7 @@ class NodeCore:
         self.commands.enqueue(command, *params, on_fail=on_fail)
 
     def _pump_commands(self, t: float) -> None:
-        out, said = self.commands.pump(t)
-        self._out.extend(out)
-        self._tell(said)
+        self.commands.pump(t)
 
     def _busy(self) -> bool:
         return self.commands.busy
@@ -327,9 +327,7 @@ class NodeCore:
                 self._achieved = (math.hypot(fix.vel_ned_ms[0], fix.vel_ned_ms[1]), self._achieved[1])
                 self.stats.poses += 1
         elif kind == "COMMAND_ACK":
-            said = self.commands.ack(msg)
-            if said is not None:
-                self._tell([said])
+            self.commands.ack(msg)
 
     def _from_target(self, kind, msg, t) -> None:
         c = self.config

@@ -117,11 +117,14 @@ class Command:
 class CommandQueue:
     """COMMAND_LONGs to the autopilot, one in flight at a time: resent every ``retry_s`` (with
     ``confirmation`` counting up), given up after ``attempts``; an ACK other than ACCEPTED (or
-    IN_PROGRESS) fails it. A failed command's ``on_fail`` is called, and :meth:`pump` and
-    :meth:`ack` say why."""
+    IN_PROGRESS) fails it, and a failed command's ``on_fail`` is called after saying why.
 
-    def __init__(self, target_sysid: int, retry_s: float = 1.0, attempts: int = 3):
+    ``emit(msg)`` sends, ``say(Say)`` tells the operator, in the order things happen (a failed
+    command's fallback goes out after the words about it, and before the next command)."""
+
+    def __init__(self, target_sysid: int, retry_s: float = 1.0, attempts: int = 3, *, emit, say):
         self.target_sysid, self.retry_s, self.attempts = target_sysid, retry_s, attempts
+        self.emit, self.say = emit, say
         self._queue: deque = deque()
         self.pending: Command | None = None
 
@@ -137,39 +140,37 @@ class CommandQueue:
     def next_due(self) -> float:
         return math.inf if self.pending is None else self.pending.t_sent + self.retry_s
 
-    def pump(self, t: float) -> tuple[list, list]:
-        """(messages to send, :class:`Say` s) at ``t``: a resend or a give-up, then the next command."""
-        out, said = [], []
+    def pump(self, t: float) -> None:
+        """What is due at ``t``: a resend or a give-up, then the next command."""
         cmd = self.pending
         if cmd is not None and t - cmd.t_sent >= self.retry_s:
             if cmd.attempts >= self.attempts:
                 self.pending = None
-                said.append(Say(f"mpf: command {cmd.command} not acknowledged", M.MAV_SEVERITY_WARNING))
-                if cmd.on_fail is not None:
-                    cmd.on_fail()
+                self._failed(cmd, f"mpf: command {cmd.command} not acknowledged")
             else:
-                out.append(self._send(cmd, t))
+                self._send(cmd, t)
         if self.pending is None and self._queue:
             self.pending = self._queue.popleft()
-            out.append(self._send(self.pending, t))
-        return out, said
+            self._send(self.pending, t)
 
-    def _send(self, cmd: Command, t: float):
+    def _send(self, cmd: Command, t: float) -> None:
         cmd.t_sent = t
         cmd.attempts += 1
-        return M.MAVLink_command_long_message(self.target_sysid, 1, cmd.command, cmd.attempts - 1, *cmd.params)
+        self.emit(M.MAVLink_command_long_message(self.target_sysid, 1, cmd.command, cmd.attempts - 1, *cmd.params))
 
-    def ack(self, msg) -> Say | None:
-        """A COMMAND_ACK from the autopilot: the command in flight is done (or failed: said)."""
-        cmd = self.pending
-        if cmd is None or msg.command != cmd.command or msg.result == M.MAV_RESULT_IN_PROGRESS:
-            return None
-        self.pending = None
-        if msg.result == M.MAV_RESULT_ACCEPTED:
-            return None
+    def _failed(self, cmd: Command, why: str) -> None:
+        self.say(Say(why, M.MAV_SEVERITY_WARNING))
         if cmd.on_fail is not None:
             cmd.on_fail()
-        return Say(f"mpf: command {msg.command} refused ({msg.result})", M.MAV_SEVERITY_WARNING)
+
+    def ack(self, msg) -> None:
+        """A COMMAND_ACK from the autopilot: the command in flight is done (or failed)."""
+        cmd = self.pending
+        if cmd is None or msg.command != cmd.command or msg.result == M.MAV_RESULT_IN_PROGRESS:
+            return
+        self.pending = None
+        if msg.result != M.MAV_RESULT_ACCEPTED:
+            self._failed(cmd, f"mpf: command {msg.command} refused ({msg.result})")
 
 
 # -- failsafes -----------------------------------------------------------------------

@@ -13,30 +13,37 @@ def _ack(command, result):
     return M.MAVLink_command_ack_message(command, result)
 
 
+def _queue(**kw):
+    sent, said = [], []
+    return CommandQueue(emit=sent.append, say=said.append, **kw), sent, said
+
+
 def test_a_command_is_resent_with_its_confirmation_counting_then_given_up():
     failed = []
-    q = CommandQueue(target_sysid=7, retry_s=1.0, attempts=3)
-    q.enqueue(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, on_fail=lambda: failed.append(1))
+    q, sent, said = _queue(target_sysid=7, retry_s=1.0, attempts=3)
+    q.enqueue(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, on_fail=lambda: failed.append(len(said)))
     q.enqueue(M.MAV_CMD_DO_SET_MODE, 1, 15)
-    sent = []
     for t in (0.0, 0.5, 1.0, 2.0, 3.0):
-        out, said = q.pump(t)
-        sent += [(t, m.command, m.confirmation, m.target_system) for m in out]
+        n = len(sent)
+        q.pump(t)
+        sent[n:] = [(t, m.command, m.confirmation, m.target_system) for m in sent[n:]]
     # three tries of the first (confirmation 0, 1, 2), then given up and the next one sent at once
     assert sent == [(0.0, 400, 0, 7), (1.0, 400, 1, 7), (2.0, 400, 2, 7), (3.0, 176, 0, 7)]
-    assert failed == [1] and said[0].text == "mpf: command 400 not acknowledged"
+    assert [s.text for s in said] == ["mpf: command 400 not acknowledged"]
+    assert failed == [1]                                   # its fallback runs after the words about it
     assert q.busy and q.next_due == 4.0
 
 
 def test_an_ack_ends_the_command_and_a_refusal_says_so():
     failed = []
-    q = CommandQueue(1)
+    q, sent, said = _queue(target_sysid=1)
     q.enqueue(M.MAV_CMD_DO_SET_MODE, 1, 15, on_fail=lambda: failed.append(1))
     q.pump(0.0)
-    assert q.ack(_ack(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_IN_PROGRESS)) is None and q.busy    # still going
-    assert q.ack(_ack(M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED)) is None and q.busy   # not ours
-    said = q.ack(_ack(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_DENIED))
-    assert said.text == "mpf: command 176 refused (2)" and failed == [1] and not q.busy
+    q.ack(_ack(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_IN_PROGRESS))
+    q.ack(_ack(M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED))         # not the one in flight
+    assert q.busy and not said
+    q.ack(_ack(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_DENIED))
+    assert [s.text for s in said] == ["mpf: command 176 refused (2)"] and failed == [1] and not q.busy
     assert q.next_due == math.inf
 
 
