@@ -467,6 +467,12 @@ def _seed(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mpf-fleet", description="Run fleets of CMPF vehicles (Reis et al. 2019).")
     sub = p.add_subparsers(dest="command", required=True)
+    for add in (_simulation_commands, _mavlink_run_commands, _log_commands, _fault_commands, _sitl_commands):
+        add(sub)
+    return p
+
+
+def _simulation_commands(sub) -> None:
     s = sub.add_parser("sim", help="in-process simulation of a scenario, much faster than real time")
     s.add_argument("scenario", help="built-in name (see `mpf-fleet scenarios`) or a fleet file path")
     s.add_argument("--seed", type=_seed, help="random seed (default: the scenario's)")
@@ -482,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--json", metavar="FILE")
     pp.set_defaults(func=cmd_paper)
     sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
+
+
+def _mavlink_run_commands(sub) -> None:
     d = sub.add_parser("demo", help="the paper's section 4.1 mission over MAVLink: SITL, nodes, metrics, plots")
     d.add_argument("--out", metavar="DIR", help="where everything goes (default ./mpf-demo-<timestamp>)")
     d.add_argument("--speedup", type=_speedup, default=None,
@@ -505,6 +514,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_run)
+
+
+def _log_commands(sub) -> None:
     rp = sub.add_parser("report", help="recompute metrics.json and the plots from a run directory's logs")
     rp.add_argument("dir")
     rp.add_argument("--json", action="store_true")
@@ -516,6 +528,9 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("dirs", nargs="+", metavar="DIR")
     cp.add_argument("--out", metavar="PNG", help="overlay plot (default compare.png)")
     cp.set_defaults(func=cmd_compare)
+
+
+def _fault_commands(sub) -> None:
     fa = sub.add_parser("faults", help="the fault matrix over MAVLink loopback (or in-process), judged against "
                                        "stated bounds")
     fa.add_argument("--in-process", action="store_true",
@@ -527,6 +542,9 @@ def build_parser() -> argparse.ArgumentParser:
     fa.add_argument("--json", metavar="FILE")
     fa.add_argument("--keep", metavar="DIR", help="keep each row's run directory under DIR")
     fa.set_defaults(func=cmd_faults)
+
+
+def _sitl_commands(sub) -> None:
     st = sub.add_parser("sitl", help="the SITL vehicles and target of a fleet file, over MAVLink/UDP")
     st.add_argument("scenario")
     st.add_argument("--port", type=_port, default=5760, help="first vehicle's UDP port; the target after the last")
@@ -560,7 +578,6 @@ def build_parser() -> argparse.ArgumentParser:
     hb.add_argument("--port", type=_port, default=14600)
     hb.add_argument("--bind", default="127.0.0.1")
     hb.set_defaults(func=cmd_hub)
-    return p
 
 
 def main(argv=None) -> int:
