@@ -70,21 +70,18 @@ def _lockstep(run_dir: Path, meta: dict) -> bool:
         return False
 
 
-def load_run(run_dir) -> SimResult:
-    run_dir = Path(run_dir)
-    if not (run_dir / "fleet.toml").is_file():
-        raise ConfigError(f"{run_dir}: no fleet.toml (not a run directory)")
-    scn = load_scenario(str(run_dir / "fleet.toml"))
-    ids = [v.id for v in scn.vehicles]
+def _node_logs(run_dir: Path, scn) -> dict:
     nodes = {}
-    for vid in ids:
-        p = run_dir / f"node{vid}.csv"
+    for v in scn.vehicles:
+        p = run_dir / f"node{v.id}.csv"
         if not p.is_file():
-            raise ConfigError(f"{run_dir}: no node{vid}.csv (vehicle {vid} logged nothing)")
-        nodes[vid] = _columns(p)
-    truth = _columns(run_dir / "truth.csv") if (run_dir / "truth.csv").is_file() else None
-    meta = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").is_file() else {}
+            raise ConfigError(f"{run_dir}: no node{v.id}.csv (vehicle {v.id} logged nothing)")
+        nodes[v.id] = _columns(p)
+    return nodes
 
+
+def _time_grid(run_dir: Path, scn, nodes: dict, truth, meta: dict) -> tuple:
+    """(epoch, grid in fleet time, its end): every node logging, within the mission."""
     epoch = meta.get("epoch_s")
     if epoch is None:
         epoch = float(np.nanmin(truth["t_fleet_s"] - truth["t_s"])) if truth is not None else \
@@ -99,34 +96,75 @@ def load_run(run_dir) -> SimResult:
     t1 = min(t1, epoch + scn.duration_s + 0.5 * GRID_S)     # the mission, not the seconds it took to stop
     if not t1 > t0 + 10 * GRID_S:
         raise ConfigError(f"{run_dir}: the nodes' logs do not overlap in fleet time")
-    grid_f = np.arange(math.ceil(t0 / GRID_S) * GRID_S, t1, GRID_S)
-    t = grid_f - epoch
-    steps, N = len(grid_f), len(ids)
+    return epoch, np.arange(math.ceil(t0 / GRID_S) * GRID_S, t1, GRID_S), t1
 
+
+def _target_track(grid_f, scn, nodes: dict, truth) -> tuple:
+    """The target's position, yaw and velocity on the grid: the SITL's truth, or in a field run the
+    first node's estimate standing in for it."""
     if truth is not None:
         tgt = truth["sysid"] == scn.target_link.sysid
-        tt = truth["t_fleet_s"][tgt]
-        target_pos = np.stack([_interp(grid_f, tt, truth["north_m"][tgt]),
-                               _interp(grid_f, tt, truth["east_m"][tgt])], axis=1)
-        target_yaw = _interp_angle(grid_f, tt, truth["yaw_rad"][tgt])
-        target_vel = np.stack([_interp(grid_f, tt, truth["vn_ms"][tgt]), _interp(grid_f, tt, truth["ve_ms"][tgt])],
-                              axis=1)
-    else:                                    # a field run: the first node's estimate stands in for the truth
-        n0 = nodes[ids[0]]
-        target_pos = np.stack([_interp(grid_f, n0["t_fleet_s"], n0["target_n_m"]),
-                               _interp(grid_f, n0["t_fleet_s"], n0["target_e_m"])], axis=1)
-        target_yaw = _interp_angle(grid_f, n0["t_fleet_s"], n0["target_yaw_rad"])
-        target_vel = np.stack([_interp(grid_f, n0["t_fleet_s"], n0["target_vn_ms"]),
-                               _interp(grid_f, n0["t_fleet_s"], n0["target_ve_ms"])], axis=1)
+        tt, src = truth["t_fleet_s"][tgt], {k: truth[k][tgt] for k in ("north_m", "east_m", "yaw_rad", "vn_ms",
+                                                                        "ve_ms")}
+    else:
+        n0 = nodes[scn.vehicles[0].id]
+        tt = n0["t_fleet_s"]
+        src = dict(zip(("north_m", "east_m", "yaw_rad", "vn_ms", "ve_ms"),
+                       (n0[k] for k in ("target_n_m", "target_e_m", "target_yaw_rad", "target_vn_ms",
+                                        "target_ve_ms"))))
+    pos = np.stack([_interp(grid_f, tt, src["north_m"]), _interp(grid_f, tt, src["east_m"])], axis=1)
+    vel = np.stack([_interp(grid_f, tt, src["vn_ms"]), _interp(grid_f, tt, src["ve_ms"])], axis=1)
+    return pos, _interp_angle(grid_f, tt, src["yaw_rad"]), vel
 
+
+def _true_error(spec, pos, yaw, gamma, target_pos, target_yaw) -> np.ndarray:
+    """The true MPF error (5) on the grid: the vehicle's pose against the target and the node's gamma."""
+    err = np.full(len(gamma), np.nan)
+    eps = np.array(spec.controller.epsilon_m)
+    for k in range(len(gamma)):
+        if not (np.isfinite(gamma[k]) and np.isfinite(yaw[k]) and np.isfinite(target_yaw[k])):
+            continue
+        c, s = math.cos(yaw[k]), math.sin(yaw[k])
+        ct, st = math.cos(target_yaw[k]), math.sin(target_yaw[k])
+        pp = spec.path.position(gamma[k])
+        p_d = target_pos[k] + np.array([ct * pp[0] - st * pp[1], st * pp[0] + ct * pp[1]])
+        nose = pos[k] + np.array([c * eps[0] - s * eps[1], s * eps[0] + c * eps[1]])
+        err[k] = float(np.hypot(*(nose - p_d)))
+    return err
+
+
+def _setpoint_counts(spec, n: dict, t1: float) -> tuple[int, int, int]:
+    """(setpoints, out of limits, NaN) a node logged over the mission."""
+    lim = spec.controller.limits
+    mission = n["t_fleet_s"] <= t1
+    cmd_v, cmd_r = n["speed_cmd_ms"][mission], n["yaw_rate_cmd_rads"][mission]
+    finite = np.isfinite(cmd_v) & np.isfinite(cmd_r)
+    bad = ((cmd_v[finite] < lim.speed_min_ms - 1e-6) | (cmd_v[finite] > lim.speed_max_ms + 1e-6)
+           | (np.abs(cmd_r[finite]) > lim.rate_max_rads + 1e-6))
+    return len(cmd_v), int(bad.sum()), int((~finite).sum())
+
+
+def load_run(run_dir) -> SimResult:
+    """A run directory's logs (node CSVs, the SITL's truth if any) as the in-process simulation's result."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "fleet.toml").is_file():
+        raise ConfigError(f"{run_dir}: no fleet.toml (not a run directory)")
+    scn = load_scenario(str(run_dir / "fleet.toml"))
+    ids = [v.id for v in scn.vehicles]
+    nodes = _node_logs(run_dir, scn)
+    truth = _columns(run_dir / "truth.csv") if (run_dir / "truth.csv").is_file() else None
+    meta = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").is_file() else {}
+    epoch, grid_f, t1 = _time_grid(run_dir, scn, nodes, truth, meta)
+    target_pos, target_yaw, target_vel = _target_track(grid_f, scn, nodes, truth)
+    steps, N = len(grid_f), len(ids)
     f = lambda: np.full((steps, N), np.nan)      # noqa: E731
     pos, yaw, err, gamma, spd, rate = np.full((steps, N, 2), np.nan), f(), f(), f(), f(), f()
     v_r, g_e, g_w, d_w = f(), f(), f(), f()
     d_v, vel_est = np.full((steps, N, 2), np.nan), np.full((steps, N, 2), np.nan)
     saturated, turning = np.zeros((steps, N), bool), np.zeros((steps, N), bool)
-    setpoints = out_of_limits = nans = 0
+    counts = np.zeros(3, int)
     for i, vid in enumerate(ids):
-        n = nodes[vid]
+        n, spec = nodes[vid], scn.vehicles[i]
         tn = n["t_fleet_s"]
         if truth is not None:
             mine = truth["sysid"] == vid
@@ -139,11 +177,10 @@ def load_run(run_dir) -> SimResult:
             pos[:, i, 1] = _interp(grid_f, tn, n["pos_e_m"])
             yaw[:, i] = _interp(grid_f, tn, n["heading_unwrapped_rad"])
         g = n["gamma_m"]
-        path = scn.vehicles[i].path
-        if path.closed and np.isfinite(g).all() and len(g):
+        if spec.path.closed and np.isfinite(g).all() and len(g):
             # a node that joins (or rejoins after a restart) may take gamma modulo the period: unwrapped,
             # the log does not swing round the circle between two of its rows
-            g = np.unwrap(g, period=path.period)
+            g = np.unwrap(g, period=spec.path.period)
         gamma[:, i] = _interp(grid_f, tn, g)
         spd[:, i] = _previous(grid_f, tn, n["speed_cmd_ms"])
         rate[:, i] = _previous(grid_f, tn, n["yaw_rate_cmd_rads"])
@@ -154,35 +191,17 @@ def load_run(run_dir) -> SimResult:
         vel_est[:, i, 1] = _interp(grid_f, tn, n["target_ve_ms"])
         saturated[:, i] = _previous(grid_f, tn, n["saturated"]) > 0.5
         turning[:, i] = _previous(grid_f, tn, n["mode"]) == "turning"
-        # the true MPF error (5): the vehicle's true pose against the true target and the node's gamma
-        spec = scn.vehicles[i]
-        eps = np.array(spec.controller.epsilon_m)
-        for k in range(steps):
-            if not (np.isfinite(gamma[k, i]) and np.isfinite(yaw[k, i]) and np.isfinite(target_yaw[k])):
-                continue
-            c, s = math.cos(yaw[k, i]), math.sin(yaw[k, i])
-            ct, st = math.cos(target_yaw[k]), math.sin(target_yaw[k])
-            pp = spec.path.position(gamma[k, i])
-            p_d = target_pos[k] + np.array([ct * pp[0] - st * pp[1], st * pp[0] + ct * pp[1]])
-            nose = pos[k, i] + np.array([c * eps[0] - s * eps[1], s * eps[0] + c * eps[1]])
-            err[k, i] = float(np.hypot(*(nose - p_d)))
-        lim = spec.controller.limits
-        mission = tn <= t1
-        cmd_v, cmd_r = n["speed_cmd_ms"][mission], n["yaw_rate_cmd_rads"][mission]
-        setpoints += len(cmd_v)
-        finite = np.isfinite(cmd_v) & np.isfinite(cmd_r)
-        nans += int((~finite).sum())
-        out_of_limits += int(((cmd_v[finite] < lim.speed_min_ms - 1e-6) | (cmd_v[finite] > lim.speed_max_ms + 1e-6)
-                              | (np.abs(cmd_r[finite]) > lim.rate_max_rads + 1e-6)).sum())
+        err[:, i] = _true_error(spec, pos[:, i], yaw[:, i], gamma[:, i], target_pos, target_yaw)
+        counts += _setpoint_counts(spec, n, t1)
     vel_err = np.linalg.norm(vel_est - target_vel[:, None, :], axis=2)
-    trace = Trace(t=t, target_pos_ned_m=target_pos, target_yaw_rad=target_yaw, pos_ned_m=pos, yaw_rad=yaw,
-                  mpf_error_m=err, gamma_m=gamma, speed_cmd_ms=spd, yaw_rate_cmd_rads=rate, saturated=saturated,
-                  turning=turning, v_r=v_r, g_e=g_e, g_w=g_w, d_v_hat_ned_ms=d_v, d_w_hat_rads=d_w,
-                  target_vel_err_ms=vel_err, target_vel_est_ned_ms=vel_est, target_vel_true_ned_ms=target_vel)
-    valid = np.isfinite(err).all(axis=1)     # the instants every vehicle is logged
-    trace = _select(trace, valid)
-    return SimResult(scenario=scn, trace=trace, vehicle_ids=ids, setpoints=setpoints,
-                     setpoints_out_of_limits=out_of_limits, setpoints_nan=nans,
+    trace = Trace(t=grid_f - epoch, target_pos_ned_m=target_pos, target_yaw_rad=target_yaw, pos_ned_m=pos,
+                  yaw_rad=yaw, mpf_error_m=err, gamma_m=gamma, speed_cmd_ms=spd, yaw_rate_cmd_rads=rate,
+                  saturated=saturated, turning=turning, v_r=v_r, g_e=g_e, g_w=g_w, d_v_hat_ned_ms=d_v,
+                  d_w_hat_rads=d_w, target_vel_err_ms=vel_err, target_vel_est_ned_ms=vel_est,
+                  target_vel_true_ned_ms=target_vel)
+    trace = _select(trace, np.isfinite(err).all(axis=1))     # the instants every vehicle is logged
+    return SimResult(scenario=scn, trace=trace, vehicle_ids=ids, setpoints=int(counts[0]),
+                     setpoints_out_of_limits=int(counts[1]), setpoints_nan=int(counts[2]),
                      wall_s=float(meta.get("wall_s", float("nan"))),
                      counters={"truth": "sitl" if truth is not None else "node estimates"})
 
