@@ -48,7 +48,7 @@ from mpf_outer import lockstep as ls
 from mpf_outer.errors import ConfigError
 
 from .network import FaultDirection, Faults
-from .server import Endpoint, signing_timestamp
+from .server import Endpoint, signing_timestamp, waiting_datagrams
 
 NODE_COMPID = 191           # MAV_COMP_ID_ONBOARD_COMPUTER: the nodes' acks come from it
 DEFAULT_DT_S = 0.025
@@ -110,14 +110,7 @@ class LockstepHub:
         self.sock.close()
 
     def datagrams_in(self):
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                self.send_errors += 1
-                return
+        for data, addr in waiting_datagrams(self.sock, self):
             self.datagrams += 1
             sysid = _header_sysid(data)
             if addr not in self.peers and sysid is not None:

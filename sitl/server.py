@@ -45,6 +45,20 @@ class _Sink:
         pass
 
 
+def waiting_datagrams(sock, stats):
+    """Every datagram waiting on a non-blocking UDP socket, as (bytes, address); a receive that fails
+    (e.g. an ICMP port unreachable surfacing on recv) ends the batch and counts in ``stats.send_errors``."""
+    while True:
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            stats.send_errors += 1
+            return
+        yield data, addr
+
+
 @dataclass
 class LinkStats:
     datagrams_in: int = 0
@@ -97,14 +111,7 @@ class Endpoint:
 
     def datagrams(self):
         """Every datagram waiting on the socket, as (bytes, address)."""
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                self.stats.send_errors += 1  # e.g. ICMP port unreachable surfacing on recv
-                return
+        for data, addr in waiting_datagrams(self.sock, self.stats):
             self.stats.datagrams_in += 1
             yield data, addr
 
