@@ -31,6 +31,7 @@ from mpf_outer.cliargs import hostport as _hostport
 from mpf_outer.cliargs import positive as _positive_float
 from mpf_outer.cliargs import speedup as _speedup
 from mpf_outer.cliargs import udp_port as _port
+from mpf_outer import lifeline
 from mpf_outer.errors import MpfError
 
 
@@ -302,8 +303,9 @@ def cmd_sitl(args) -> int:
     from .scenario import load_scenario
 
     scn = load_scenario(args.scenario)
-    if not args.lockstep and (args.speedup is None or args.hub_port is not None or args.faults or args.expect_node):
-        raise MpfError("--speedup max, --hub-port, --faults and --expect-node need --lockstep")
+    if not args.lockstep and (args.speedup is None or args.hub_port is not None or args.faults or args.expect_node
+                              or args.stop_node):
+        raise MpfError("--speedup max, --hub-port, --faults, --expect-node and --stop-node need --lockstep")
     eps = sitl_endpoints(scn, args.port, args.bind, tuple(args.out), signing_key(args.key) if args.key else None)
     if args.only:
         try:
@@ -320,6 +322,7 @@ def cmd_sitl(args) -> int:
         hub = LockstepHub(args.hub_port, args.bind) if args.hub_port is not None else None
         server = LockstepServer(eps, dt_s=args.tick, speedup=args.speedup, wait_s=args.wait, hub=hub,
                                 faults=_read_faults(args.faults) if args.faults else None, expect=args.expect_node,
+                                stops=args.stop_node,
                                 clock_path=os.path.join(args.log_dir, "clock") if args.log_dir else None,
                                 say=lambda s: print(s, flush=True))
     else:
@@ -337,6 +340,8 @@ def cmd_sitl(args) -> int:
         print(f"hub on udp {args.bind}:{server.hub.port}", flush=True)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
+    if args.lockstep:
+        signal.signal(signal.SIGUSR1, server.resume)      # the node a --stop-node hold waits for is gone
     truth = TruthLog(os.path.join(args.log_dir, "truth.csv"), eps) if args.log_dir else None
     for e in events.pending:
         print(f"event {e} scheduled", flush=True)
@@ -573,6 +578,9 @@ def _sitl_commands(sub) -> None:
                                                          '{"vehicle:2": {"loss": 0.3}, "mesh": {...}}')
     ls.add_argument("--expect-node", type=_expect_node, action="append", default=[], metavar="ID@T",
                     help="at T, hold until a node of vehicle ID answers again (a restart; repeatable)")
+    ls.add_argument("--stop-node", type=_expect_node, action="append", default=[], metavar="ID@T",
+                    help="at T, hold until SIGUSR1 says the node of vehicle ID has been stopped, then forget it "
+                         "(a launcher's planned kill; repeatable)")
     st.set_defaults(func=cmd_sitl)
     hb = sub.add_parser("hub", help="a MAVLink UDP hub: every datagram to every other peer")
     hb.add_argument("--port", type=_port, default=14600)
@@ -581,6 +589,7 @@ def _sitl_commands(sub) -> None:
 
 
 def main(argv=None) -> int:
+    lifeline.hold()                          # a launcher's child dies with it
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

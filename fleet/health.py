@@ -9,11 +9,12 @@ anything, makes its numbers untrustworthy:
 * **lockstep** (``sitl/lockstep.py``): the speed-up reached (and the one the
   machine would allow without the ceiling); a problem for every tick that went
   on without a node that was not stopped on purpose (it answered later than
-  ``--wait``), and for a restarted node that never came back;
+  ``--wait``; a node the launcher kills is held for at its instant, so it costs none), and for a
+  restarted node that never came back;
 * **wall clock**: nothing waits, so a starved process falls behind and the
   run goes on regardless. A node's control step is *late* when it is taken
-  more than 3/4 of a period after its grid instant or on a pose more than two
-  periods old (``mpf_outer.node``); a SITL loop turn is late when it comes more
+  more than 3/4 of a period after its grid instant (``mpf_outer.node``: a loop
+  that wakes late, not a pose that a slow or lossy link made old); a SITL loop turn is late when it comes more
   than one 10 Hz telemetry period after the last. The **sustained speed-up**
   is the one asked times the share of the worst node's control steps that
   were on time (the share of the control grid the run really served at that
@@ -68,13 +69,10 @@ def clock_health(out_dir, record: dict) -> tuple[dict, list[str]]:
     if sitl.get("clock") == "lockstep":
         figures["kind"] = "lockstep"
         figures["speedup_reached"] = sitl.get("speedup_reached")
-        planned = {}
-        for vid, *_ in record.get("node_restarts", ()):
-            planned[str(vid)] = planned.get(str(vid), 0) + 1
+        # (a node the launcher kills is held for and forgotten at its instant: no tick goes on without it)
         for vid, n in sorted(sitl.get("timeouts", {}).items()):
-            extra = n - planned.get(vid, 0)
-            if extra > 0:
-                problems.append(f"lockstep: {extra} tick{'s' if extra > 1 else ''} went on without the node of "
+            if n > 0:
+                problems.append(f"lockstep: {n} tick{'s' if n > 1 else ''} went on without the node of "
                                 f"vehicle {vid} (no answer within the SITL's --wait of wall time): the run is not "
                                 f"exactly lockstep; the machine is far too loaded")
         if sitl.get("join_timeouts"):

@@ -31,30 +31,13 @@ from pathlib import Path
 import tomli_w
 
 from mpf_outer.errors import MpfError
+from mpf_outer.lifeline import child_env
 
 from .scenario import Scenario
 
 EPOCH_S = 1_700_000_000.0          # the SITL's SYSTEM_TIME at simulation time 0 (sitl.rover)
 
 
-def _parent_death_signal():
-    """A ``preexec_fn`` that has the child sent SIGTERM when its parent dies (Linux ``PR_SET_PDEATHSIG``),
-    so a launcher (or a test) killed outright leaves no SITL or node behind; None where unavailable."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        import ctypes
-        prctl = ctypes.CDLL(None, use_errno=True).prctl     # resolved here, before any fork
-    except (OSError, AttributeError):
-        return None
-    pr_set_pdeathsig = 1
-
-    def preexec():
-        prctl(pr_set_pdeathsig, signal.SIGTERM)
-    return preexec
-
-
-DIE_WITH_PARENT = _parent_death_signal()
 
 
 def free_udp_block(n: int, attempts: int = 200) -> int:
@@ -111,12 +94,15 @@ class Fleet:
 
     def start(self, name: str, args: list, prefix: list = ()) -> subprocess.Popen:
         """``python args`` (after ``prefix``, e.g. ``ip netns exec NS``, which execs it: the pid is python's)."""
+        old = self.logs.get(name)
+        if old is not None:
+            old.close()
         fh = open(self.out / f"{name}.log", "a" if name in self.procs else "w")     # a restart appends
         self.logs[name] = fh
-        # own process group: a Ctrl-C in the terminal reaches us, and we stop the children in order
+        # own process group: a Ctrl-C in the terminal reaches us, and we stop the children in order;
+        # and each dies with us should we be killed outright (mpf_outer.lifeline)
         p = subprocess.Popen([*prefix, sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT,
-                             start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                             preexec_fn=DIE_WITH_PARENT)
+                             start_new_session=True, env=child_env(dict(os.environ, PYTHONUNBUFFERED="1")))
         self.procs[name] = p
         return p
 
@@ -201,13 +187,18 @@ class _Clock:
     def start(self) -> None:
         self.t0 = time.monotonic()
 
-    def now(self) -> tuple[float, bool]:
-        """(simulation time, holding for a node to start); 0 before the first tick."""
+    _last = (0.0, 0)
+
+    def now(self) -> tuple[float, int]:
+        """(simulation time, what a lockstep SITL holds for: 0 nothing, 1 a node to start, 2 one to be
+        stopped); 0 before the first tick."""
         if not self.lockstep:
-            return (time.monotonic() - self.t0) * self.speedup, False
+            return (time.monotonic() - self.t0) * self.speedup, 0
         from sitl.lockstep import read_clock
         c = read_clock(self.path)
-        return (0.0, False) if c is None else (c[1], c[2])
+        if c is not None:                    # (None: not ticking yet, or a read torn by a write)
+            self._last = (c[1], c[2])
+        return self._last
 
 
 def _start_processes(fl: Fleet, scn: Scenario, fleet_file: Path, base: int, hub: int, *, lockstep: bool, speedup,
@@ -219,6 +210,7 @@ def _start_processes(fl: Fleet, scn: Scenario, fleet_file: Path, base: int, hub:
     if lockstep:
         sitl_args = ["--lockstep", "--hub-port", str(hub), "--speedup", "max" if speedup is None else str(speedup),
                      "--duration", str(duration_s + 5.0),
+                     *[f"--stop-node={vid}@{t_kill:g}" for vid, t_kill, _ in node_restarts],
                      *[f"--expect-node={vid}@{t_start:g}" for vid, _, t_start in node_restarts]]
         if faults:
             (out / "faults.json").write_text(json.dumps({k: _faults_json(f) for k, f in faults.items()}, indent=1))
@@ -279,12 +271,15 @@ def _watch(fl: Fleet, scn: Scenario, clock: _Clock, node_args: dict, duration_s:
         t, holding = clock.now()
         if t >= duration_s:
             break
-        while kills and kills[0][0] <= t:
+        # under lockstep the SITL holds at the kill's instant (2) until told the node is dead (SIGUSR1)
+        while kills and kills[0][0] <= t and (not clock.lockstep or holding == 2):
             vid = kills.pop(0)[1]
             fl.procs[f"node{vid}"].kill()
             fl.procs[f"node{vid}"].wait()
             down.add(f"node{vid}")
-        while starts and (starts[0][0] <= t or holding and starts[0][0] <= t + 1.0):
+            if clock.lockstep:
+                fl.procs["sitl"].send_signal(signal.SIGUSR1)
+        while starts and starts[0][0] <= t and not (kills and kills[0][0] <= t):
             vid = starts.pop(0)[1]
             fl.start(f"node{vid}", node_args[vid])
             down.discard(f"node{vid}")

@@ -21,10 +21,13 @@ what MAVLink has for "the sender's master clock":
 
 * clock, SITL -> node: source (vehicle sysid, :data:`LOCKSTEP_COMPID`),
   ``time_unix_usec`` = ``T_k`` in microseconds of simulation time (not Unix
-  time), ``time_boot_ms`` = ``k`` modulo 2**32;
+  time), ``time_boot_ms`` = ``k`` modulo :data:`TICK_MOD` (2**32 - 2, so a tick
+  is never taken for HELLO or BYE);
 * ack, node -> SITL: source (vehicle sysid, 191), the same two fields;
-  ``time_boot_ms`` = :data:`HELLO` (before the first clock: "wait for me")
-  or :data:`BYE` (the node is stopping: "do not wait for me").
+  ``time_boot_ms`` = :data:`HELLO` ("wait for me": before the first clock,
+  and again while no clock comes) or :data:`BYE` (the node is stopping: "do
+  not wait for me"). Only a HELLO makes a node one the SITL waits for; an ack
+  from an address it does not know is ignored.
 
 The clock comes from a component of its own, so that it never passes for the
 autopilot's SYSTEM_TIME (the fleet time base), and it keeps coming while the
@@ -41,7 +44,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 LOCKSTEP_COMPID = M.MAV_COMP_ID_USER1       # the simulator's clock (a user component: MAVLink has no "simulator")
 HELLO = 0xFFFFFFFF                          # ack before any clock: "I am here, wait for me"
 BYE = 0xFFFFFFFE                            # ack on the way out: "do not wait for me"
-TICK_MOD = 1 << 32
+TICK_MOD = (1 << 32) - 2                     # tick numbers on the wire: never HELLO or BYE
 
 
 def clock_message(tick: int, t_s: float):
@@ -67,7 +70,7 @@ def is_clock(msg, vehicle_sysid: int) -> bool:
 
 
 def clock_of(msg) -> tuple[int, float]:
-    """(tick modulo 2**32, simulation time in s) of a clock message."""
+    """(tick modulo :data:`TICK_MOD`, simulation time in s) of a clock message."""
     return int(msg.time_boot_ms), msg.time_unix_usec * 1e-6
 
 

@@ -68,8 +68,8 @@ ORIGIN_RETRY_S = 5.0            # no EKF origin yet: ask again this often
 NEIGHBOUR_GRACE_PERIODS = 3.0   # waiting for a position: listen this many neighbour periods for the fleet
 CLOCK_GATE_S = 2.0              # a pose whose time_boot_ms is this far off the autopilot's clock is dropped...
 CLOCK_CONFIRM = 5               # ...unless this many in a row agree on a new clock: a reboot (or a clock change)
-LATE_STEP_PERIODS = 0.75        # a control step this many periods after its grid instant is late...
-STALE_POSE_PERIODS = 2.0        # ...and one on a pose older than this many periods
+LATE_STEP_PERIODS = 0.75        # a control step this many periods after its grid instant is late (the loop
+#                                 woke late; a pose a slow or lossy link made old is not the loop's lateness)
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ class NodeStats:
     ignored_setpoint_reports: int = 0
     autopilot_restarts: int = 0            # its time_boot_ms went back
     control_steps: int = 0
-    late_steps: int = 0                    # taken > 3/4 period after their grid instant, or on a pose > 2 periods old
+    late_steps: int = 0                    # taken > 3/4 period after their grid instant (a starved loop)
     engaged_s: float = 0.0                 # node time spent engaged
 
 
@@ -525,7 +525,7 @@ class NodeCore:
             return
         new_pose = self._pose_new
         self.stats.control_steps += 1
-        if t - g > LATE_STEP_PERIODS * period or t - self.pose.t_s > STALE_POSE_PERIODS * period:
+        if t - g > LATE_STEP_PERIODS * period:
             self.stats.late_steps += 1       # a starved loop (wall clock): the run is not the controller's
         if self._last_ctrl > -math.inf:
             self.stats.engaged_s += min(t - self._last_ctrl, 2.0 * period)

@@ -41,7 +41,7 @@ import time
 
 from .cliargs import floats as _floats
 from .cliargs import positive as _positive
-from . import lockstep
+from . import lifeline, lockstep
 from .errors import ConfigError, MpfError
 
 CSV_FIELDS = ("t_s", "t_fleet_s", "state", "mode", "speed_cmd_ms", "yaw_rate_cmd_rads", "law_speed_ms", "law_yaw_rate_rads",
@@ -278,6 +278,7 @@ class NodeShell:
         self.log_dir = log_dir
         self.clock = lockstep.NodeClock()    # under lockstep: the SITL's ticks
         self._clock_msg = None               # a clock read, not yet acted on
+        self.last_clock_wall = -math.inf
         self._held: list = []                # under lockstep: what arrived since the last clock
 
     @property
@@ -309,6 +310,7 @@ class NodeShell:
         if self._clock_msg is None:
             return False
         self._clock_msg = None
+        self.last_clock_wall = time.monotonic()
         t = self.clock.t
         poses = self.node.stats.poses
         self._handle_n2k(t)
@@ -518,6 +520,7 @@ class WallLoop:
 
 
 HELLO_PERIOD_S = 0.2        # under lockstep, before the first clock: say hello this often (wall time)
+HELLO_AGAIN_S = 2.0         # ...and again when no clock has come for this long
 CLOCK_SILENT_S = 10.0       # under lockstep: no clock for this long (wall time) is said once
 
 
@@ -531,15 +534,19 @@ def serve_lockstep(shells: list, duration_s: float | None, stop: list) -> float:
     last_clock = time.monotonic()
     said_silent = False
     while not stop:
-        ready, _, _ = select.select(fds, [], [], 0.005 if polled else HELLO_PERIOD_S) if fds else ([], [], [])
+        if fds:
+            ready, _, _ = select.select(fds, [], [], 0.005 if polled else HELLO_PERIOD_S)
+        else:
+            ready = []
+            time.sleep(0.005)                # links without a descriptor are polled
         now = time.monotonic()
         for sh in (shells if polled else dict.fromkeys(owner[fd] for fd in ready)):
             if sh.service_lockstep():
                 last_clock, said_silent = now, False
         if now - last_hello >= HELLO_PERIOD_S:
             last_hello = now
-            for sh in shells:
-                if sh.clock.t is None:
+            for sh in shells:                # before the first clock, and while none comes (held, or the
+                if sh.clock.t is None or now - sh.last_clock_wall > HELLO_AGAIN_S:   # SITL forgot us)
                     sh.say_hello()
         if not said_silent and now - last_clock > CLOCK_SILENT_S:
             said_silent = True
@@ -585,6 +592,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
+    lifeline.hold()                          # a launcher's child dies with it
     args = build_parser().parse_args(argv)
     try:
         return run(args)

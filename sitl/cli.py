@@ -27,6 +27,7 @@ from mpf_outer.cliargs import hostport as _hostport
 from mpf_outer.cliargs import positive as _positive
 from mpf_outer.cliargs import speedup as _speedup
 from mpf_outer.cliargs import udp_port as _port
+from mpf_outer import lifeline
 from mpf_outer.errors import ConfigError
 
 from .environment import ConstantCurrent, NoCurrent
@@ -189,6 +190,7 @@ def build_endpoints(args) -> list[Endpoint]:
 
 
 def main(argv=None) -> int:
+    lifeline.hold()                          # a launcher's child dies with it
     args = build_parser().parse_args(argv)
     try:
         if args.config:

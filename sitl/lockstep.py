@@ -79,6 +79,8 @@ class LockstepStats:
     joins: dict = field(default_factory=dict)        # vehicle sysid -> nodes that said hello
     byes: dict = field(default_factory=dict)
     join_timeouts: int = 0
+    stray_acks: int = 0              # acks from addresses that never said HELLO (ignored)
+    stops: dict = field(default_factory=dict)        # vehicle sysid -> nodes stopped by the launcher at a hold
 
 
 def _header_sysid(data: bytes) -> int | None:
@@ -114,6 +116,8 @@ class LockstepHub:
             self.datagrams += 1
             sysid = _header_sysid(data)
             if addr not in self.peers and sysid is not None:
+                for old in [a for a, s in self.peers.items() if s == sysid]:
+                    del self.peers[old]          # one mesh link per node: a restarted node's replaces the old
                 self.peers[addr] = sysid
             yield data, addr
 
@@ -134,7 +138,7 @@ class LockstepServer:
 
     def __init__(self, endpoints: list[Endpoint], *, dt_s: float = DEFAULT_DT_S, speedup: float | None = None,
                  wait_s: float = DEFAULT_WAIT_S, hub: LockstepHub | None = None, faults: dict | None = None,
-                 expect=(), join_timeout_s: float = JOIN_TIMEOUT_S, clock_path: str | None = None,
+                 expect=(), stops=(), join_timeout_s: float = JOIN_TIMEOUT_S, clock_path: str | None = None,
                  say=print):
         if not (math.isfinite(dt_s) and 0.001 <= dt_s <= 0.1):
             raise ConfigError(f"lockstep tick: 1 ms to 100 ms, got {dt_s!r} s")
@@ -145,7 +149,9 @@ class LockstepServer:
         self.vehicles = {ep.sysid: ep for ep in endpoints if hasattr(ep.entity, "state")}
         self.participants: dict = {sysid: {} for sysid in self.vehicles}   # sysid -> {addr: Participant}
         self.expect = sorted((float(t), int(sysid)) for sysid, t in expect)
-        for t, sysid in self.expect:
+        self.stops = sorted((float(t), int(sysid)) for sysid, t in stops)
+        self._resume = False
+        for t, sysid in self.expect + self.stops:
             if sysid not in self.vehicles:
                 raise ConfigError(f"lockstep: expected node of vehicle {sysid}, which this SITL does not run")
         self._links = self._fault_links(dict(faults or {}))
@@ -155,7 +161,7 @@ class LockstepServer:
         self._stop = False
         self.tick, self.t_sim = 0, 0.0
         self.stats = LockstepStats(timeouts={s: 0 for s in self.vehicles}, joins={s: 0 for s in self.vehicles},
-                                   byes={s: 0 for s in self.vehicles})
+                                   byes={s: 0 for s in self.vehicles}, stops={s: 0 for s in self.vehicles})
         self._clock_path = clock_path
         self._clock_fd = None
 
@@ -207,13 +213,18 @@ class LockstepServer:
     def stop(self, *_args) -> None:
         self._stop = True
 
+    def resume(self, *_args) -> None:
+        """The launcher has stopped the node a stop-hold waits for (SIGUSR1 in ``mpf-fleet sitl``)."""
+        self._resume = True
+
     def _publish_clock(self) -> None:
         """The simulation's time for the launcher (progress, scheduled node restarts): (tick, t_s, holding)."""
         if self._clock_fd is not None:
             import os
-            os.pwrite(self._clock_fd, struct.pack("<qdq", self.tick, self.t_sim, self._holding), 0)
+            os.pwrite(self._clock_fd, struct.pack("<qdqq", self.tick, self.t_sim, self._holding, self.tick), 0)
 
     _holding = 0     # 1 while a tick waits for a node to (re)start
+    _clocks_sent = False    # this tick's clocks have gone out (a node joining now owes the next one)
 
     # -- the network ----------------------------------------------------------------
     def _schedule(self, kind: str, sysid: int | None, up: bool, action, now: float) -> None:
@@ -281,15 +292,19 @@ class LockstepServer:
                 self.say(f"t={self.t_sim:8.1f} s  lockstep: the node of vehicle {ep.sysid} left")
             return
         if p is None:
+            if code != ls.HELLO:             # only a HELLO joins: a stray ack is not a node to wait for
+                self.stats.stray_acks += 1
+                return
             for old in [a for a, q in parts.items() if not q.waiting]:
                 del parts[old]                   # one node per vehicle: a new one replaces one that went silent
-            parts[addr] = Participant(addr, msg.get_srcSystem(), joined_tick=self.tick)
+                ep.peers.pop(old, None)          # (and its dead address gets no more telemetry)
+            # a node joining now has not been sent this tick's clock: it owes the next one
+            parts[addr] = Participant(addr, msg.get_srcSystem(), acked=self.tick if self._clocks_sent else -1,
+                                      joined_tick=self.tick)
             self.stats.joins[ep.sysid] += 1
             self.say(f"t={self.t_sim:8.1f} s  lockstep: the node of vehicle {ep.sysid} joined ({addr[0]}:{addr[1]})")
             return
-        if code == ls.HELLO:
-            return
-        if not p.waiting:               # late before, alive now: waited for again from this tick on
+        if not p.waiting:               # late before, alive now: waited for again (it has this tick's clock)
             p.waiting = True
             self.say(f"t={self.t_sim:8.1f} s  lockstep: the node of vehicle {ep.sysid} answers again")
         if code == self.tick % ls.TICK_MOD:
@@ -323,21 +338,41 @@ class LockstepServer:
             else:
                 self._receive(key.data, t, unix)
 
+    def _hold_for_stop(self, sel, sysid: int) -> None:
+        """A node the launcher kills at this instant: hold until it says it has (``resume``), then forget
+        that node, so that it dies at the same simulated instant at any speed and costs no wait."""
+        self.say(f"t={self.t_sim:8.1f} s  lockstep: holding while the node of vehicle {sysid} is stopped")
+        self._holding, self._resume = 2, False
+        self._publish_clock()
+        w0 = time.monotonic()
+        while not self._stop and not self._resume and time.monotonic() < w0 + self.join_timeout_s:
+            self._drain(sel, 0.05, self.t_sim, time.time())
+        ep = self.vehicles[sysid]
+        for addr in list(self.participants[sysid]):
+            del self.participants[sysid][addr]
+            ep.peers.pop(addr, None)
+        self.stats.stops[sysid] += 1
+        self._holding = 0
+        self._publish_clock()
+        self._wall_origin += time.monotonic() - w0
+
     def _all_left(self) -> bool:
         return sum(self.stats.byes.values()) > 0 and not any(self.participants.values())
 
-    def _hold_while_empty(self, sel) -> None:
+    def _hold_while_empty(self, sel) -> bool:
         """Every node said BYE: nothing to step for (a mission's end, all nodes stopped). Time resumes
-        when a node says hello, and ends with the SITL (so a SITL never runs on alone past its nodes)."""
+        when a node says hello; after ``join_timeout_s`` without one the run is over (False): a SITL
+        never runs on alone past its nodes."""
         self.say(f"t={self.t_sim:8.1f} s  lockstep: every node has left; holding until one says hello")
         self._holding = 1
         self._publish_clock()
         w0 = time.monotonic()
-        while not self._stop and not any(self.participants.values()):
+        while not self._stop and not any(self.participants.values()) and time.monotonic() < w0 + self.join_timeout_s:
             self._drain(sel, 0.2, self.t_sim, time.time())
         self._holding = 0
         self._publish_clock()
         self._wall_origin += time.monotonic() - w0
+        return any(self.participants.values())
 
     def _waiting_for(self) -> list:
         return [p for parts in self.participants.values() for p in parts.values()
@@ -412,21 +447,27 @@ class LockstepServer:
                         self.stats.paced_s += ahead
                 if before_tick is not None:
                     before_tick(t)
+                while self.stops and self.stops[0][0] <= t + 1e-9:
+                    self._hold_for_stop(sel, self.stops.pop(0)[1])
                 while self.expect and self.expect[0][0] <= t + 1e-9:
                     self._hold_for_nodes(sel, [self.expect.pop(0)[1]], "restarted")
-                if self._all_left():
-                    self._hold_while_empty(sel)
+                if self._all_left() and not self._hold_while_empty(sel):
+                    break
                 unix = time.time()
                 for ep in self.endpoints:
                     ep.entity.advance(t)
                 self._release_due(t)
-                held, self._hub_held = self._hub_held, []
+                # in the order of their senders (each sender's own in its order): the destinations' fault
+                # draws must not depend on which node happened to answer first
+                held, self._hub_held = sorted(self._hub_held, key=lambda h: -1 if h[1] is None else h[1]), []
                 for data, sysid in held:
                     self._forward_hub(data, sysid, t)
                 self._flush(t, unix)
                 self._send_clocks(t, unix)
+                self._clocks_sent = True
                 self._publish_clock()
                 self._barrier(sel, t, unix)
+                self._clocks_sent = False
                 if on_tick is not None:
                     on_tick(t)
                 self.stats.ticks += 1
@@ -448,22 +489,26 @@ class LockstepServer:
                 "barrier_fraction": round(st.barrier_wall_s / st.wall_ticking_s, 3) if st.wall_ticking_s > 0 else None,
                 "timeouts": {str(k): v for k, v in st.timeouts.items()},
                 "joins": {str(k): v for k, v in st.joins.items()}, "byes": {str(k): v for k, v in st.byes.items()},
-                "join_timeouts": st.join_timeouts,
+                "stops": {str(k): v for k, v in st.stops.items()}, "join_timeouts": st.join_timeouts,
+                "stray_acks": st.stray_acks,
                 "links": {f"{kind}:{vid}": {"up": vars(a.stats), "down": vars(b.stats)}
                           for (kind, vid), (a, b) in self._links.items()}}
 
 
-def read_clock(path: str) -> tuple[int, float, bool] | None:
-    """(tick, simulation time, holding for a node) from a lockstep SITL's clock file, or None before it ticks."""
+def read_clock(path: str) -> tuple[int, float, int] | None:
+    """(tick, simulation time, holding: 0 no, 1 for a node to start, 2 for one to be stopped) from a
+    lockstep SITL's clock file, or None before it ticks (or on a read torn by a write: read again)."""
     try:
         with open(path, "rb") as fh:
-            data = fh.read(24)
+            data = fh.read(32)
     except OSError:
         return None
-    if len(data) < 24:
+    if len(data) < 32:
         return None
-    tick, t, holding = struct.unpack("<qdq", data)
-    return tick, t, bool(holding)
+    tick, t, holding, check = struct.unpack("<qdqq", data)
+    if check != tick or not math.isfinite(t):
+        return None
+    return tick, t, holding
 
 
 __all__ = ["LockstepServer", "LockstepHub", "Participant", "read_clock", "DEFAULT_DT_S"]

@@ -249,7 +249,9 @@ class SitlServer:
                 unix = time.time()
                 for ep in self.endpoints:
                     ep.entity.advance(self.t_sim)
-                for key, _ in sel.select(timeout=self.tick_s):
+                # a turn at most a quarter of LATE_GAP_S of simulated time apart when idle, so that only
+                # a starved loop is ever late (at 200x this is a busy loop: what 200x asks for)
+                for key, _ in sel.select(timeout=min(self.tick_s, 0.25 * LATE_GAP_S / self.speedup)):
                     key.data.receive(self.t_sim, unix)
                 for ep in self.endpoints:
                     ep.flush(unix)

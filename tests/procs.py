@@ -17,9 +17,9 @@ class Procs:
         self._buf: dict = {}
 
     def start(self, name: str, args: list, **kw) -> subprocess.Popen:
-        from fleet.launch import DIE_WITH_PARENT     # a test killed outright takes its children with it
-        p = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                             preexec_fn=DIE_WITH_PARENT, **kw)
+        from mpf_outer.lifeline import child_env     # a test killed outright takes its children with it
+        kw.setdefault("env", child_env())
+        p = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **kw)
         self.children[name] = p
         self._buf[name] = b""
         return p

@@ -217,3 +217,27 @@ def test_the_same_seed_gives_the_same_run_at_any_speed_and_load(tmp_path):
         rows = [[ln for ln in (d / f"node{vid}.csv").read_text().splitlines()
                  if ln[0].isalpha() or float(ln.split(",")[0]) <= 60.0] for d in (a, b)]
         assert rows[0] == rows[1] and len(rows[0]) > 500
+
+
+def test_a_stray_ack_is_no_node_and_a_planned_stop_holds_time_at_its_instant(lockstep_sitl, tmp_path):
+    clock = str(tmp_path / "clock")
+    srv, (ep,) = lockstep_sitl(wait_s=30.0, stops=[(1, 0.5)], clock_path=clock)
+    node, stray = HandNode(ep.port), HandNode(ep.port)
+    try:
+        stray.send(ls.ack_message(0, 0.0))           # never said HELLO: not a node to wait for
+        node.send(ls.hello_message())
+        for _ in range(40):                          # the node answers every tick...
+            got = node.clocks(node.read(0.1))
+            if not got:
+                break
+            node.send(ls.ack_message(*got[-1]))
+        tick, t, holding = read_clock(clock)
+        assert holding == 2 and t == pytest.approx(0.5)   # ...up to the stop's instant, where time holds
+        assert srv.stats.stray_acks == 1 and list(srv.participants[1]) == [node.sock.getsockname()]
+        srv.resume()                                 # the launcher: "it is dead"
+        time.sleep(0.3)
+        assert srv.participants[1] == {} and srv.stats.stops[1] == 1 and srv.stats.timeouts[1] == 0
+        assert srv.t_sim > 0.5                       # and time goes on without waiting for it
+    finally:
+        node.close()
+        stray.close()

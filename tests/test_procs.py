@@ -10,7 +10,9 @@ import pytest
 
 from .procs import Procs
 
-SLEEPER = ["-c", "import time; print('up', flush=True); time.sleep(600)"]
+# a child as ours are: it holds its lifeline first thing (mpf_outer.lifeline, as every CLI of ours does)
+SLEEPER = ["-c", "from mpf_outer import lifeline; lifeline.hold(); import time; print('up', flush=True); "
+                 "time.sleep(600)"]
 
 
 def _alive(pid: int) -> bool:
