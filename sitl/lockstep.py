@@ -26,6 +26,13 @@ tick, so neighbour values always take exactly one tick to cross it. The clock
 and the acks never pass through a fault: time is not a message the sea can
 lose.
 
+The one thing assumed of the machine: a datagram sent on loopback is in the
+receiving socket when ``sendto`` returns (Linux delivers loopback traffic in
+the sender's call), so what a node sent before its ack, on any link, is there
+when the ack is read, and what the SITL sent before a clock is there when the
+node reads it. A kernel that deferred loopback delivery under load could move
+a message by a tick; the determinism test would see it.
+
 ``speedup`` is a ceiling (ticks are not started before their wall-clock
 instant at that speed-up); None runs as fast as the nodes answer. Time holds
 at the start until every vehicle has a node, at an expected restart until the
