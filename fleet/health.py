@@ -88,7 +88,8 @@ def clock_health(out_dir, record: dict) -> tuple[dict, list[str]]:
     sitl_late = sitl.get("late_s", 0.0) / sitl["t_sim_s"] if sitl.get("t_sim_s") else 0.0
     # the control grid the nodes really served at the speed asked (the SITL's late share says where
     # the machine fell short, not how fast it could go): the SITL's own only when no node reported
-    sustained = asked * (1.0 - (worst if nodes else sitl_late))
+    stepped = any(r["control_steps"] for r in nodes.values())      # (a run too starved to engage has none)
+    sustained = asked * (1.0 - (worst if stepped else sitl_late))
     figures.update(speedup_asked=asked, speedup_sustained=round(sustained, 2),
                    worst_node=worst_vid, worst_late_fraction=round(worst, 4), sitl_late_fraction=round(sitl_late, 4))
     if worst > LATE_LIMIT or sitl_late > LATE_LIMIT:
