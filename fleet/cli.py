@@ -3,15 +3,20 @@
     mpf-fleet sim SCENARIO [--seed N] [--duration S] [--json FILE] [--noise-free]
     mpf-fleet paper [--seeds N] [--duration S] [--workers N] [--json FILE]
     mpf-fleet scenarios
-    mpf-fleet demo [--out DIR] [--speedup X] [--duration S]
-    mpf-fleet run FLEET.toml [--out DIR] [--speedup X] [--duration S] [--print-commands]
+    mpf-fleet demo [--out DIR] [--speedup X|max] [--wall-clock] [--duration S]
+    mpf-fleet run FLEET.toml [--out DIR] [--speedup X|max] [--wall-clock] [--duration S] [--print-commands]
     mpf-fleet report DIR [--json]      mpf-fleet plot DIR      mpf-fleet compare DIR [DIR ...]
-    mpf-fleet sitl SCENARIO [--port P] [--speedup X] [--duration S] [--out HOST:PORT] [--key K]
+    mpf-fleet faults [--in-process] [--rows NAME,...] [--speedup X|max] [--wall-clock] [--json FILE]
+    mpf-fleet sitl SCENARIO [--port P] [--speedup X|max] [--duration S] [--out HOST:PORT] [--key K]
+                   [--lockstep [--hub-port P] [--faults FILE] [--expect-node ID@T] [--stop-node ID@T]]
     mpf-fleet hub [--port P]
 
 SCENARIO is a built-in name (``mpf-fleet scenarios`` lists them) or a fleet
-file path. Exit status: 0 on success, 2 on a bad argument or fleet file, 1 when
-the run failed its own health checks (a NaN or out-of-limit setpoint).
+file path. MAVLink runs are in lockstep (``sitl/lockstep.py``: ``--speedup`` a
+ceiling) unless ``--wall-clock``. Exit status: 0 on success, 2 on a bad argument
+or fleet file, 1 when the run failed its own health checks (a NaN or
+out-of-limit setpoint, a node that never engaged, a wall-clock run that fell
+behind, a lockstep tick that went on without a node).
 """
 
 from __future__ import annotations
