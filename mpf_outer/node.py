@@ -54,7 +54,8 @@ from .controller import CmpfController, TargetInput
 from .errors import ConfigError
 from .estimator import TargetEstimator
 from .latency import PosePredictor, TimeSync
-from .nodeparts import CommandQueue, EffectCheck, Pose, Say, SeparationGuard, StampMapper, VehicleClock
+from .nodeparts import (CommandQueue, EffectCheck, Pose, Say, SeparationGuard, StampMapper, TargetWatch,
+                        VehicleClock)
 from .profiles import PROFILES, Profile, clamp_heading, profile_from_heartbeat, profile_named
 
 STATE_CODES = {"wait_heartbeat": 0, "wait_position": 1, "wait_guided": 2, "engaged": 3, "unsupported": 4}
@@ -197,8 +198,7 @@ class NodeCore:
         self._waiting_since = None
         self._origin_asked = 0.0
         self._missing_said = None
-        self.target_lost = False
-        self._target_why = None
+        self.target = TargetWatch(c.target_max_speed_ms, c.target_lost_action)
         self.separation = SeparationGuard(c.vehicle_sysid, c.min_separation_m, c.slow_distance_m,
                                           self.controller.config.limits.turn_rate_rads)
         self._live_neighbours: set = set()
@@ -566,32 +566,25 @@ class NodeCore:
             self._enqueue(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self._pump_commands(t)
 
+    @property
+    def target_lost(self) -> bool:
+        return self.target.lost
+
     def _target_valid(self, t: float):
         """(estimate, None), or (None, why not): silent, or implausibly fast."""
-        est = self.estimator.estimate(t)
-        if est is None:
-            return None, "silent"
-        speed = math.hypot(*est.vel_ned_ms[:2])
-        if speed > self.config.target_max_speed_ms:
-            return None, f"implausible ({speed:.1f} m/s)"
-        return est, None
+        est, _, words = self.target.valid(self.estimator.estimate(t))
+        return est, words
 
     def _target_input(self, t: float):
-        est, why = self._target_valid(t)
-        if why is not None and why.startswith("implausible"):
+        est, kind, said, just_lost = self.target.judge(self.estimator.estimate(t))
+        if kind == TargetWatch.IMPLAUSIBLE:
             self.stats.target_implausible += 1
-        kind = None if why is None else why.split(" ")[0]          # "silent" / "implausible"
-        if kind != self._target_why:
-            self._target_why = kind
-            if why is not None:
-                self._say(f"mpf: target {why}: {self.config.target_lost_action}", M.MAV_SEVERITY_WARNING)
-                if not self.target_lost and self.config.target_lost_action == "loiter":
-                    self._enqueue(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                  *_mode_params(self.profile, hold=True))
-                    self._pump_commands(t)
-            else:
-                self._say("mpf: target back: following")
-            self.target_lost = why is not None
+        if said is not None:
+            self._tell([said])
+        if just_lost and self.config.target_lost_action == "loiter":
+            self._enqueue(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                          *_mode_params(self.profile, hold=True))
+            self._pump_commands(t)
         if est is None:
             return None
         return TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)

@@ -6,6 +6,7 @@ values out; no clock, no socket) and tested on its own:
   autopilot's boot clock with its reboot and forged-stamp detection;
 * :class:`CommandQueue`: COMMAND_LONGs one at a time, retried, acknowledged or given up;
 * :class:`SeparationGuard`: slowing and stopping for a fleet vehicle ahead, and the nose-to-nose rule;
+* :class:`TargetWatch`: is the target estimate one to follow (not silent, not implausibly fast)?
 * :class:`EffectCheck`: does the vehicle do what its guided setpoints tell it?
 
 What a part has to say to the operator it returns as :class:`Say` values; the node sends them
@@ -234,6 +235,45 @@ class SeparationGuard:
         return 0.0, rate, said
 
 
+class TargetWatch:
+    """Is the target estimate one to follow? Not when silent (no estimate: the estimator's own
+    staleness) or implausibly fast (faster than ``max_speed_ms``: a bad fix or a wrong target).
+
+    :meth:`judge` gives the estimate (or None) and, when the verdict's kind changes, what to say
+    and whether the target was just lost (for the ``loiter`` action's one mode command).
+    """
+
+    SILENT, IMPLAUSIBLE = "silent", "implausible"
+
+    def __init__(self, max_speed_ms: float, action: str):
+        self.max_speed_ms, self.action = max_speed_ms, action
+        self.lost = False
+        self._kind = None
+
+    def valid(self, est) -> tuple[object, str | None, str | None]:
+        """(the estimate or None, the kind of fault or None, its words)."""
+        if est is None:
+            return None, self.SILENT, self.SILENT
+        speed = math.hypot(*est.vel_ned_ms[:2])
+        if speed > self.max_speed_ms:
+            return None, self.IMPLAUSIBLE, f"{self.IMPLAUSIBLE} ({speed:.1f} m/s)"
+        return est, None, None
+
+    def judge(self, est) -> tuple[object, str | None, Say | None, bool]:
+        """(estimate to follow or None, kind of fault, what to say on a change, just lost)."""
+        est, kind, words = self.valid(est)
+        said, just_lost = None, False
+        if kind != self._kind:
+            self._kind = kind
+            if kind is not None:
+                said = Say(f"mpf: target {words}: {self.action}", M.MAV_SEVERITY_WARNING)
+                just_lost = not self.lost
+            else:
+                said = Say("mpf: target back: following")
+            self.lost = kind is not None
+        return est, kind, said, just_lost
+
+
 class EffectCheck:
     """Guided setpoints are never acknowledged: compare what the vehicle does with what it is told.
 
@@ -274,4 +314,4 @@ class EffectCheck:
 
 
 __all__ = ["Say", "Pose", "StampMapper", "VehicleClock", "Command", "CommandQueue", "SeparationGuard",
-           "EffectCheck", "OTHERS_FRESH_S", "DEADLOCK_S"]
+           "TargetWatch", "EffectCheck", "OTHERS_FRESH_S", "DEADLOCK_S"]

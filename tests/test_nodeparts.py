@@ -89,3 +89,19 @@ def test_the_effect_check_reports_a_vehicle_that_ignores_its_setpoints_once():
 def test_the_pose_is_named():
     p = Pose(1.0, np.array([2.0, 3.0]), 0.5, np.zeros(2), 0.1)
     assert (p.t_s, p.yaw_rad, p.yaw_rate_rads) == (1.0, 0.5, 0.1) and p.pos_ned_m[1] == 3.0
+
+
+def test_the_target_watch_says_each_change_once_and_knows_a_fresh_loss():
+    from types import SimpleNamespace
+
+    from mpf_outer.nodeparts import TargetWatch
+    w = TargetWatch(max_speed_ms=5.0, action="hold")
+    fine, fast = SimpleNamespace(vel_ned_ms=np.array([0.5, 0.0])), SimpleNamespace(vel_ned_ms=np.array([7.6, 0.0]))
+    assert w.judge(fine) == (fine, None, None, False)
+    est, kind, said, lost = w.judge(fast)
+    assert est is None and kind == "implausible" and said.text == "mpf: target implausible (7.6 m/s): hold" and lost
+    est, kind, said, lost = w.judge(None)                 # silent now: said, but not a fresh loss
+    assert kind == "silent" and said.text == "mpf: target silent: hold" and not lost and w.lost
+    assert w.judge(None)[2] is None                       # the same fault: nothing more to say
+    est, kind, said, lost = w.judge(fine)
+    assert est is fine and said.text == "mpf: target back: following" and not w.lost
