@@ -302,7 +302,7 @@ def cmd_sitl(args) -> int:
     import signal
 
     from sitl.events import EventSchedule, parse_event
-    from sitl.server import SitlServer, signing_key
+    from sitl.server import signing_key
 
     from .loopback import sitl_endpoints
     from .scenario import load_scenario
@@ -321,17 +321,7 @@ def cmd_sitl(args) -> int:
             raise MpfError(f"--only: no such vehicle or target in the fleet file: {sorted(only - {e.sysid for e in eps})}")
         eps = [ep for ep in eps if ep.sysid in only]
     events = EventSchedule([parse_event(e) for e in args.event], {ep.sysid: ep.entity for ep in eps})
-    if args.lockstep:
-        from sitl.lockstep import LockstepHub, LockstepServer
-
-        hub = LockstepHub(args.hub_port, args.bind) if args.hub_port is not None else None
-        server = LockstepServer(eps, dt_s=args.tick, speedup=args.speedup, wait_s=args.wait, hub=hub,
-                                faults=_read_faults(args.faults) if args.faults else None, expect=args.expect_node,
-                                stops=args.stop_node,
-                                clock_path=os.path.join(args.log_dir, "clock") if args.log_dir else None,
-                                say=lambda s: print(s, flush=True))
-    else:
-        server = SitlServer(eps, speedup=args.speedup)
+    server = _sitl_server(args, eps)
     try:
         if args.log_dir:
             os.makedirs(args.log_dir, exist_ok=True)
@@ -377,6 +367,19 @@ def cmd_sitl(args) -> int:
                 json.dump(status, fh, indent=1)
         print(f"sitl: {_status_line(status)}", flush=True)
     return 0
+
+
+def _sitl_server(args, eps):
+    """The SITL's loop: in lockstep with the nodes (with the hub, faults, holds), or on the wall clock."""
+    if not args.lockstep:
+        from sitl.server import SitlServer
+        return SitlServer(eps, speedup=args.speedup)
+    from sitl.lockstep import LockstepHub, LockstepServer
+    hub = LockstepHub(args.hub_port, args.bind) if args.hub_port is not None else None
+    return LockstepServer(eps, dt_s=args.tick, speedup=args.speedup, wait_s=args.wait, hub=hub,
+                          faults=_read_faults(args.faults) if args.faults else None, expect=args.expect_node,
+                          stops=args.stop_node, clock_path=os.path.join(args.log_dir, "clock") if args.log_dir else None,
+                          say=lambda s: print(s, flush=True))
 
 
 def _status_line(st: dict) -> str:

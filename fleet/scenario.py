@@ -53,6 +53,7 @@ from mpf_outer.fleetfile import (
     BUILTIN,
     TARGET_LINK_KEYS,
     FleetNodes,
+    NodeVehicle,
     TargetLink,
     deep_merge,
     fleet_nodes_from_dict,
@@ -60,7 +61,6 @@ from mpf_outer.fleetfile import (
     read_fleet_file,
     table,
 )
-from mpf_outer.paths import Path
 from sitl.environment import current_from_config
 from sitl.model import VehicleConfig
 from sitl.target import target_from_config
@@ -115,17 +115,13 @@ class Communication:
 
 
 @dataclass(frozen=True)
-class VehicleSpec:
-    id: int
-    start_pos_ned_m: tuple
-    start_yaw_rad: float
-    path: Path
-    gamma0_m: float
-    controller: ControllerConfig
-    model: VehicleConfig
-    path_spec: dict
-    connection: str = "sitl"
-    profile: str = "auto"
+class VehicleSpec(NodeVehicle):
+    """A vehicle of the simulation: its node's part (``mpf_outer.fleetfile.NodeVehicle``), and where it
+    starts and what boat it is."""
+
+    start_pos_ned_m: tuple = (0.0, 0.0)
+    start_yaw_rad: float = 0.0
+    model: VehicleConfig = None
 
 
 @dataclass(frozen=True)
@@ -203,8 +199,7 @@ def _vehicles(d: dict, nodes: FleetNodes) -> tuple:
         model_spec = deep_merge(base_model, v.get("vehicle_model", {}))
         model_spec.setdefault("dim", nodes.dim)
         model = from_mapping(VehicleConfig, model_spec, where=f"{where}.vehicle_model")
-        out.append(VehicleSpec(nv.id, pos, yaw, nv.path, nv.gamma0_m, nv.controller, model, nv.path_spec,
-                               nv.connection, nv.profile))
+        out.append(VehicleSpec(**vars(nv), start_pos_ned_m=pos, start_yaw_rad=yaw, model=model))
     return tuple(out)
 
 

@@ -36,7 +36,6 @@ sample's other PGNs.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any, Optional
 

@@ -54,7 +54,7 @@ from .controller import CmpfController, TargetInput
 from .errors import ConfigError
 from .estimator import TargetEstimator
 from .latency import PosePredictor, TimeSync
-from .nodeparts import (CommandQueue, EffectCheck, Pose, Say, SeparationGuard, StampMapper, TargetWatch,
+from .nodeparts import (CommandQueue, EffectCheck, Pose, SeparationGuard, StampMapper, TargetWatch,
                         VehicleClock)
 from .profiles import PROFILES, Profile, clamp_heading, profile_from_heartbeat, profile_named
 
