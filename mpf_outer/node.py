@@ -202,7 +202,6 @@ class NodeCore:
         self.separation = SeparationGuard(c.vehicle_sysid, c.min_separation_m, c.slow_distance_m,
                                           self.controller.config.limits.turn_rate_rads)
         self._live_neighbours: set = set()
-        self._engaged_t = None
         self._pre_stream_t = None
         self._heading_cmd = None
         self.effect = EffectCheck(c.setpoint_check_s)
@@ -503,7 +502,6 @@ class NodeCore:
         if self.controller.join_formation(t):
             self._say(f"mpf: joined the formation at gamma {self.controller.gamma:.1f} m")
         self.stats.engagements += 1
-        self._engaged_t = t
         self._heading_cmd = self.pose.yaw_rad
         self.effect.engaged(t)
         self._last_ctrl = -math.inf

@@ -72,7 +72,6 @@ class Participant:
     waiting: bool = True       # the barrier waits for its ack
     acked: int = -1            # the last tick it acked
     timeouts: int = 0          # ticks that went on without it
-    joined_tick: int = 0
 
 
 @dataclass
@@ -306,8 +305,7 @@ class LockstepServer:
                 del parts[old]                   # one node per vehicle: a new one replaces one that went silent
                 ep.peers.pop(old, None)          # (and its dead address gets no more telemetry)
             # a node joining now has not been sent this tick's clock: it owes the next one
-            parts[addr] = Participant(addr, msg.get_srcSystem(), acked=self.tick if self._clocks_sent else -1,
-                                      joined_tick=self.tick)
+            parts[addr] = Participant(addr, msg.get_srcSystem(), acked=self.tick if self._clocks_sent else -1)
             self.stats.joins[ep.sysid] += 1
             self.say(f"t={self.t_sim:8.1f} s  lockstep: the node of vehicle {ep.sysid} joined ({addr[0]}:{addr[1]})")
             return
