@@ -35,7 +35,7 @@ import math
 import statistics
 from collections import deque
 
-from pymavlink.dialects.v20 import ardupilotmega as M
+from . import mavlink_adapter as ma
 
 TIMESYNC_PERIOD_S = 1.0
 CLOCK_JUMP_S = 1.0          # an offset this far from the last: the autopilot restarted, start afresh
@@ -56,20 +56,22 @@ class TimeSync:
         if t < self._next:
             return None
         self._next = t + self.period_s
-        ts1 = int(round(t * 1e9))
-        self._outstanding.append(ts1)
-        return M.MAVLink_timesync_message(0, ts1)
+        msg = ma.timesync_request(t)
+        self._outstanding.append(msg.ts1)
+        return msg
 
-    def reply(self, tc1: int, ts1: int, t: float) -> bool:
+    def reply(self, msg, t: float) -> bool:
         """Take a TIMESYNC answer heard at ``t``; False if it answers no request of ours."""
-        if tc1 == 0 or ts1 not in self._outstanding:
+        answer = ma.timesync_answer(msg)
+        if answer is None or answer[1] not in self._outstanding:
             return False
+        t_remote, ts1 = answer
         self._outstanding.remove(ts1)
-        t_sent = ts1 * 1e-9
+        t_sent = ma.timesync_stamp_s(ts1)
         rtt = t - t_sent
         if not (0.0 <= rtt < 10.0):
             return False
-        offset = t_sent + 0.5 * rtt - tc1 * 1e-9
+        offset = t_sent + 0.5 * rtt - t_remote
         if self._samples and abs(offset - self.offset_s) > CLOCK_JUMP_S + rtt:
             self._samples.clear()
         self._samples.append((rtt, offset))

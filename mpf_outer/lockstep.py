@@ -41,6 +41,8 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from . import mavlink_adapter as ma
+
 LOCKSTEP_COMPID = M.MAV_COMP_ID_USER1       # the simulator's clock (a user component: MAVLink has no "simulator")
 HELLO = 0xFFFFFFFF                          # ack before any clock: "I am here, wait for me"
 BYE = 0xFFFFFFFE                            # ack on the way out: "do not wait for me"
@@ -48,19 +50,19 @@ TICK_MOD = (1 << 32) - 2                     # tick numbers on the wire: never H
 
 
 def clock_message(tick: int, t_s: float):
-    return M.MAVLink_system_time_message(int(round(t_s * 1e6)), tick % TICK_MOD)
+    return ma.system_time_message(t_s, tick % TICK_MOD)
 
 
 def ack_message(tick: int, t_s: float):
-    return M.MAVLink_system_time_message(int(round(t_s * 1e6)), tick % TICK_MOD)
+    return ma.system_time_message(t_s, tick % TICK_MOD)
 
 
 def hello_message():
-    return M.MAVLink_system_time_message(0, HELLO)
+    return ma.system_time_message(0.0, HELLO)
 
 
 def bye_message():
-    return M.MAVLink_system_time_message(0, BYE)
+    return ma.system_time_message(0.0, BYE)
 
 
 def is_clock(msg, vehicle_sysid: int) -> bool:
@@ -71,7 +73,7 @@ def is_clock(msg, vehicle_sysid: int) -> bool:
 
 def clock_of(msg) -> tuple[int, float]:
     """(tick modulo :data:`TICK_MOD`, simulation time in s) of a clock message."""
-    return int(msg.time_boot_ms), msg.time_unix_usec * 1e-6
+    return int(msg.time_boot_ms), ma.system_time_s(msg) or 0.0
 
 
 class NodeClock:

@@ -50,24 +50,81 @@ ATTITUDE_RATES_TYPE_MASK = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 NEIGHBOUR_NAME = b"mpf_gamma"
 PX4_STOP_SPEED_MS = 1e-3
 
-PROFILES = ("ardupilot_rover", "ardusub", "px4_rover")
-
-
 class SetpointError(MpfError, ValueError):
     """A setpoint that must not go on the wire (non-finite or outside its limits)."""
 
 
-def profile_for(autopilot: int, mav_type: int) -> str | None:
-    """The profile a HEARTBEAT's autopilot and type call for, or None when we have none."""
-    if autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        if mav_type in (M.MAV_TYPE_GROUND_ROVER, M.MAV_TYPE_SURFACE_BOAT):
-            return "ardupilot_rover"
-        if mav_type == M.MAV_TYPE_SUBMARINE:
-            return "ardusub"
-    if autopilot == M.MAV_AUTOPILOT_PX4 and mav_type in (M.MAV_TYPE_GROUND_ROVER, M.MAV_TYPE_SURFACE_BOAT):
-        return "px4_rover"
-    return None
+# -- time on the wire ----------------------------------------------------------------
 
+def boot_ms(t_s: float) -> int:
+    """A time in seconds as a ``time_boot_ms`` field (uint32, wraps after 49.7 days)."""
+    return int(t_s * 1000) & 0xFFFFFFFF
+
+
+def system_time_s(msg) -> float | None:
+    """SYSTEM_TIME's Unix time in seconds (the fleet's time base), or None while the sender has none."""
+    return msg.time_unix_usec * 1e-6 if msg.time_unix_usec > 0 else None
+
+
+def system_time_message(t_unix_s: float, time_boot_ms: int):
+    return M.MAVLink_system_time_message(int(round(t_unix_s * 1e6)), time_boot_ms)
+
+
+def timesync_request(t_s: float):
+    """A TIMESYNC request stamped with our clock ``t_s`` (``tc1 = 0``, ``ts1`` in ns)."""
+    return M.MAVLink_timesync_message(0, int(round(t_s * 1e9)))
+
+
+def timesync_answer(msg) -> tuple[float, int] | None:
+    """(the answerer's clock in s, the ``ts1`` it echoes); None for a request (``tc1 = 0``)."""
+    return None if msg.tc1 == 0 else (msg.tc1 * 1e-9, msg.ts1)
+
+
+def timesync_stamp_s(ts1: int) -> float:
+    """A TIMESYNC ``ts1`` (ns) in seconds."""
+    return ts1 * 1e-9
+
+
+# -- the node's own messages ----------------------------------------------------------
+
+def onboard_heartbeat():
+    """The node's HEARTBEAT: an onboard controller, no autopilot of its own, active."""
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
+                                       0, 0, M.MAV_STATE_ACTIVE, 3)
+
+
+def statustext(text: str, severity: int = M.MAV_SEVERITY_INFO):
+    """STATUSTEXT, cut to the field's 50 bytes."""
+    return M.MAVLink_statustext_message(severity, text.encode()[:50])
+
+
+def named_value(t_s: float, name: bytes, value: float):
+    return M.MAVLink_named_value_float_message(boot_ms(t_s), name, float(value))
+
+
+def command_long(target_system: int, command: int, confirmation: int, params):
+    return M.MAVLink_command_long_message(target_system, 1, command, confirmation, *params)
+
+
+def message_interval_params(message_id: int, interval_s: float) -> tuple:
+    """MAV_CMD_SET_MESSAGE_INTERVAL's param1-2: the message and its interval in microseconds."""
+    return message_id, interval_s * 1e6
+
+
+def request_data_stream(target_system: int, stream: int, interval_s: float):
+    """The old REQUEST_DATA_STREAM for a stream group at about ``1 / interval_s`` Hz."""
+    return M.MAVLink_request_data_stream_message(target_system, 1, stream, max(1, round(1.0 / interval_s)), 1)
+
+
+def attitude_yaw(msg) -> tuple[float, float] | None:
+    """ATTITUDE's (yaw, yaw rate) in rad and rad/s, or None when not finite or not an angle."""
+    yaw, rate = float(msg.yaw), float(msg.yawspeed)
+    if not (math.isfinite(yaw) and math.isfinite(rate) and abs(yaw) <= 4.0):
+        return None
+    return yaw, rate
+
+
+# -- setpoints ----------------------------------------------------------------------------
 
 def _check(speed_ms: float, rates, limits) -> None:
     vals = (speed_ms, *rates)

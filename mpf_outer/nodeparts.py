@@ -5,9 +5,13 @@ values out; no clock, no socket) and tested on its own:
 * :class:`StampMapper` and :class:`VehicleClock`: a sender's stamps on the node's clock, and the
   autopilot's boot clock with its reboot and forged-stamp detection;
 * :class:`CommandQueue`: COMMAND_LONGs one at a time, retried, acknowledged or given up;
+* :class:`ControlGrid`: when the control steps are taken, phase-locked to the poses, and
+  :class:`Every` for the node's other periodic messages;
 * :class:`SeparationGuard`: slowing and stopping for a fleet vehicle ahead, and the nose-to-nose rule;
 * :class:`TargetWatch`: is the target estimate one to follow (not silent, not implausibly fast)?
 * :class:`EffectCheck`: does the vehicle do what its guided setpoints tell it?
+* :class:`Reports`: what the node tells the others besides setpoints;
+* :class:`Waiting`: what the node still waits for before it may engage, said when it is long.
 
 What a part has to say to the operator it returns as :class:`Say` values; the node sends them
 as STATUSTEXT (and its log).
@@ -22,6 +26,8 @@ from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
+
+from . import mavlink_adapter as ma
 
 
 class Say(NamedTuple):
@@ -157,7 +163,7 @@ class CommandQueue:
     def _send(self, cmd: Command, t: float) -> None:
         cmd.t_sent = t
         cmd.attempts += 1
-        self.emit(M.MAVLink_command_long_message(self.target_sysid, 1, cmd.command, cmd.attempts - 1, *cmd.params))
+        self.emit(ma.command_long(self.target_sysid, cmd.command, cmd.attempts - 1, cmd.params))
 
     def _failed(self, cmd: Command, why: str) -> None:
         self.say(Say(why, M.MAV_SEVERITY_WARNING))
@@ -172,6 +178,70 @@ class CommandQueue:
         self.pending = None
         if msg.result != M.MAV_RESULT_ACCEPTED:
             self._failed(cmd, f"mpf: command {msg.command} refused ({msg.result})")
+
+
+# -- the control steps ----------------------------------------------------------------
+
+LATE_STEP_PERIODS = 0.75        # a control step this many periods after its grid instant is late (the loop
+#                                 woke late; a pose a slow or lossy link made old is not the loop's lateness)
+
+
+class ControlGrid:
+    """One control step per period, on the grid instant :attr:`next`.
+
+    A new pose arriving within half a period of the grid instant takes it at once, and without
+    one the step is taken half a period late with the latest pose. The grid is phase-locked to
+    the poses (each pose-driven step moves it by half the pose's offset, at most a tenth of a
+    period), so poses come to arrive on it and the pose-to-setpoint latency is one computation;
+    a pose stream faster than the control rate is decimated. The grid keeps the rate when the
+    loop wakes late; a stall of more than a period restarts it.
+    """
+
+    def __init__(self, rate_hz: float):
+        self.period = 1.0 / rate_hz
+        self.next = 0.0
+        self.last = -math.inf
+
+    def restart(self, t: float) -> None:
+        """Engaged at ``t``: the first step is due now."""
+        self.last, self.next = -math.inf, t
+
+    def next_due(self, pose_new: bool) -> float:
+        return self.next + (-0.5 if pose_new else 0.5) * self.period
+
+    def take(self, t: float, pose_new: bool) -> tuple[bool, float] | None:
+        """Is a step due at ``t``? None if not; else (late, engaged time since the last step)."""
+        period, g = self.period, self.next
+        if not ((pose_new and t + 1e-9 >= g - 0.5 * period) or t + 1e-9 >= g + 0.5 * period):
+            return None
+        late = t - g > LATE_STEP_PERIODS * period      # a starved loop (wall clock): the run is not the controller's
+        engaged = min(t - self.last, 2.0 * period) if self.last > -math.inf else 0.0
+        lock = max(-0.1 * period, min(0.1 * period, 0.5 * (t - g))) if pose_new else 0.0
+        self.last = t
+        self.next = g + period + lock if t < g + 1.5 * period else t + period
+        return late, engaged
+
+    def hold_tick(self, t: float) -> bool:
+        """Not engaged, streaming hold setpoints: one per period, on no grid."""
+        if t + 1e-9 < self.next:
+            return False
+        self.next = t + self.period
+        return True
+
+
+class Every:
+    """A period on the node's clock: :meth:`due` at ``t`` says yes at most once per ``period_s``
+    (within ``slack`` of the instant), and the next instant is :attr:`next`."""
+
+    def __init__(self, period_s: float, slack: float = 1e-9):
+        self.period_s, self.slack = period_s, slack
+        self.next = 0.0
+
+    def due(self, t: float) -> bool:
+        if t + self.slack < self.next:
+            return False
+        self.next = t + self.period_s
+        return True
 
 
 # -- failsafes -----------------------------------------------------------------------
@@ -313,5 +383,70 @@ class EffectCheck:
         return Say("mpf: vehicle ignores setpoints: " + ", ".join(what), M.MAV_SEVERITY_WARNING)
 
 
-__all__ = ["Say", "Pose", "StampMapper", "VehicleClock", "Command", "CommandQueue", "SeparationGuard",
-           "TargetWatch", "EffectCheck", "OTHERS_FRESH_S", "DEADLOCK_S"]
+# -- reports ---------------------------------------------------------------------------
+
+class Reports:
+    """What the node tells the others besides setpoints: NAMED_VALUE_FLOAT values for the ground
+    station every ``operator_period_s``, its path variable for its neighbours every
+    ``neighbour_period_s`` (stamped in the fleet's time base), and which neighbours it hears."""
+
+    def __init__(self, operator_period_s: float, neighbour_period_s: float, has_neighbours: bool):
+        self._operator, self._neighbours = Every(operator_period_s), Every(neighbour_period_s)
+        self.has_neighbours = has_neighbours
+        self.live: set = set()
+
+    def operator(self, t: float, values) -> list:
+        """``values``: (name, value) pairs, a callable so that they are only worked out when due."""
+        if not self._operator.due(t):
+            return []
+        return [ma.named_value(t, name, value) for name, value in values() if math.isfinite(value)]
+
+    def neighbour(self, t: float, gamma: float, gamma_dot: float, fleet_offset_s: float | None) -> list:
+        """The path variable's DEBUG_VECT when due (raises :class:`~.mavlink_adapter.SetpointError`
+        for a value that must not go out)."""
+        if not self.has_neighbours or not self._neighbours.due(t):
+            return []
+        t_fleet = t - fleet_offset_s if fleet_offset_s is not None else t
+        return [ma.neighbour_message(gamma, gamma_dot, t_fleet)]
+
+    def heard(self, live: set) -> list:
+        """What to say of the neighbours that fell silent or were heard since the last call."""
+        said = [Say(f"mpf: neighbour {j} silent: dropped", M.MAV_SEVERITY_NOTICE) for j in sorted(self.live - live)]
+        said += [Say(f"mpf: neighbour {j} heard: joined") for j in sorted(live - self.live)]
+        self.live = live
+        return said
+
+
+class Waiting:
+    """What the node waits for before it may engage: said once it has waited ``say_after_s``,
+    and again whenever the list changes."""
+
+    def __init__(self, say_after_s: float = 10.0):
+        self.say_after_s = say_after_s
+        self.start()
+
+    def start(self) -> None:
+        """A new wait (a restart)."""
+        self.began = self._since = self._said = None
+
+    def began_at(self, t: float) -> float:
+        """When this wait began (its first call)."""
+        if self.began is None:
+            self.began = t
+        return self.began
+
+    def missing(self, t: float, missing: list) -> Say | None:
+        """What to say of the ``missing`` things at ``t`` (nothing missing: nothing to say)."""
+        if not missing:
+            return None
+        if self._since is None:
+            self._since = t
+        elif t - self._since > self.say_after_s and missing != self._said:
+            self._said = missing
+            return Say("mpf: waiting for " + ", ".join(missing), M.MAV_SEVERITY_NOTICE)
+        return None
+
+
+__all__ = ["Say", "Pose", "StampMapper", "VehicleClock", "Command", "CommandQueue", "ControlGrid", "Every",
+           "SeparationGuard",
+           "TargetWatch", "EffectCheck", "Reports", "Waiting", "OTHERS_FRESH_S", "DEADLOCK_S"]

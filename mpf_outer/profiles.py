@@ -1,5 +1,6 @@
-"""Autopilot profiles: which mode the node commands in, how it engages, what goes
-on the wire, and what the autopilot does when the setpoints stop.
+"""Autopilot profiles, one class per autopilot: which HEARTBEAT it answers to, which
+mode the node commands in and how it asks for it, how a setpoint is encoded, how
+it engages, and what the autopilot does when the setpoints stop.
 
 The node never changes an autopilot's loss parameters; each profile states the
 behaviour the autopilot's defaults give so the operator knows what to expect.
@@ -15,18 +16,21 @@ px4_rover          OFFBOARD         PX4 runs ``COM_OBL_RC_ACT`` after ``COM_OF_L
 
 PX4 only accepts OFFBOARD while setpoints are already streaming, so that
 profile streams hold setpoints (zero speed, present heading) before and while it
-asks for the mode; ArduPilot needs none before GUIDED.
+asks for the mode; ArduPilot needs none before GUIDED. The bytes of each
+setpoint are built by :mod:`.mavlink_adapter`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 from . import mavlink_adapter as ma
 from .errors import ConfigError
 
 PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_SUB_AUTO_LOITER = 4, 6, 3
+_SURFACE = (M.MAV_TYPE_GROUND_ROVER, M.MAV_TYPE_SURFACE_BOAT)
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -34,43 +38,78 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 
-@dataclass(frozen=True)
 class Profile:
-    name: str
-    guided_mode: int            # custom_mode the node streams in
-    hold_mode: int              # custom_mode for the "loiter" failsafe
-    guided_name: str
-    loss_behaviour: str
-    stream_before_mode: bool = False
+    """An ArduPilot vehicle driven in GUIDED by forward speed and yaw rate (BODY_NED, mask 0x05C7)."""
+
+    name = ""
+    autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    mav_types: tuple = ()
+    guided_mode = 0             # custom_mode the node streams in
+    hold_mode = 0               # custom_mode for the "loiter" failsafe
+    guided_name = "GUIDED"
+    loss_behaviour = ""
+    stream_before_mode = False  # hold setpoints must stream before the guided mode is accepted
+
+    def matches(self, autopilot: int, mav_type: int) -> bool:
+        """Is a HEARTBEAT's autopilot and vehicle type this profile's?"""
+        return autopilot == self.autopilot and mav_type in self.mav_types
 
     def is_guided(self, custom_mode) -> bool:
-        if custom_mode is None:
-            return False
-        if self.name == "px4_rover":      # PX4 sends the sub mode too; OFFBOARD has none
-            return (custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
-        return custom_mode == self.guided_mode
+        return custom_mode is not None and custom_mode == self.guided_mode
 
-    def setpoint(self, speed_ms: float, yaw_rate_rads: float, heading_cmd_rad: float, time_boot_ms: int,
+    def set_mode_params(self, hold: bool = False) -> tuple:
+        """MAV_CMD_DO_SET_MODE's parameters for the guided (or the hold) mode."""
+        return M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, self.hold_mode if hold else self.guided_mode
+
+    def setpoint(self, speed_ms: float, yaw_rate_rads: float, heading_cmd_rad: float, t_s: float,
                  target_system: int, limits=None):
-        """The setpoint message for forward speed and yaw rate (PX4: along the integrated heading)."""
-        if self.name == "px4_rover":
-            return ma.px4_rover_setpoint(speed_ms, heading_cmd_rad, time_boot_ms, target_system, limits=limits)
-        return ma.rover_setpoint(speed_ms, yaw_rate_rads, time_boot_ms, target_system, limits=limits)
+        """The setpoint message for a forward speed and yaw rate at the node's time ``t_s``."""
+        return ma.rover_setpoint(speed_ms, yaw_rate_rads, ma.boot_ms(t_s), target_system, limits=limits)
+
+    def __repr__(self) -> str:
+        return f"<profile {self.name}>"
 
 
-PROFILES = {
-    "ardupilot_rover": Profile(
-        "ardupilot_rover", guided_mode=15, hold_mode=5, guided_name="GUIDED",
-        loss_behaviour="ArduPilot Rover stops 3 s after the last guided setpoint"),
-    "ardusub": Profile(
-        "ardusub", guided_mode=4, hold_mode=16, guided_name="GUIDED",
-        loss_behaviour="ArduSub holds position 3 s after the last guided setpoint"),
-    "px4_rover": Profile(
-        "px4_rover", guided_mode=px4_custom_mode(PX4_MAIN_OFFBOARD),
-        hold_mode=px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER), guided_name="OFFBOARD",
-        loss_behaviour="PX4 runs COM_OBL_RC_ACT after COM_OF_LOSS_T without setpoints",
-        stream_before_mode=True),
-}
+class ArduPilotRover(Profile):
+    name = "ardupilot_rover"
+    mav_types = _SURFACE
+    guided_mode, hold_mode = 15, 5
+    loss_behaviour = "ArduPilot Rover stops 3 s after the last guided setpoint"
+
+
+class ArduSub(Profile):
+    name = "ardusub"
+    mav_types = (M.MAV_TYPE_SUBMARINE,)
+    guided_mode, hold_mode = 4, 16
+    loss_behaviour = "ArduSub holds position 3 s after the last guided setpoint"
+
+
+class PX4Rover(Profile):
+    """PX4's rover in OFFBOARD: the velocity vector along the heading integrated from the yaw rate."""
+
+    name = "px4_rover"
+    autopilot = M.MAV_AUTOPILOT_PX4
+    mav_types = _SURFACE
+    guided_mode = px4_custom_mode(PX4_MAIN_OFFBOARD)
+    hold_mode = px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER)
+    guided_name = "OFFBOARD"
+    loss_behaviour = "PX4 runs COM_OBL_RC_ACT after COM_OF_LOSS_T without setpoints"
+    stream_before_mode = True
+
+    def is_guided(self, custom_mode) -> bool:
+        # PX4 sends the sub mode too; OFFBOARD has none
+        return custom_mode is not None and (custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
+
+    def set_mode_params(self, hold: bool = False) -> tuple:
+        """PX4 takes the main mode in param2 and the sub mode in param3."""
+        mode = self.hold_mode if hold else self.guided_mode
+        return M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (mode >> 16) & 0xFF, (mode >> 24) & 0xFF
+
+    def setpoint(self, speed_ms, yaw_rate_rads, heading_cmd_rad, t_s, target_system, limits=None):
+        return ma.px4_rover_setpoint(speed_ms, heading_cmd_rad, ma.boot_ms(t_s), target_system, limits=limits)
+
+
+PROFILES = {p.name: p for p in (ArduPilotRover(), ArduSub(), PX4Rover())}
 
 
 def profile_named(name: str) -> Profile:
@@ -81,8 +120,8 @@ def profile_named(name: str) -> Profile:
 
 
 def profile_from_heartbeat(autopilot: int, mav_type: int) -> Profile | None:
-    name = ma.profile_for(autopilot, mav_type)
-    return None if name is None else PROFILES[name]
+    """The profile a HEARTBEAT's autopilot and type call for, or None when we have none."""
+    return next((p for p in PROFILES.values() if p.matches(autopilot, mav_type)), None)
 
 
 def clamp_heading(heading_cmd: float, yaw: float, max_lead_rad: float = math.radians(60.0)) -> float:
@@ -91,4 +130,5 @@ def clamp_heading(heading_cmd: float, yaw: float, max_lead_rad: float = math.rad
     return yaw + max(-max_lead_rad, min(max_lead_rad, lead))
 
 
-__all__ = ["Profile", "PROFILES", "profile_named", "profile_from_heartbeat", "px4_custom_mode", "clamp_heading"]
+__all__ = ["Profile", "ArduPilotRover", "ArduSub", "PX4Rover", "PROFILES", "profile_named",
+           "profile_from_heartbeat", "px4_custom_mode", "clamp_heading"]

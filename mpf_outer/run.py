@@ -377,7 +377,7 @@ class NodeShell:
         node = self.node
         try:
             if node.state == "engaged" and self.dry is None:     # one zero setpoint on the way out
-                zero = node.profile.setpoint(0.0, 0.0, node.pose.yaw_rad, int(t * 1000), self.vid)
+                zero = node.profile.setpoint(0.0, 0.0, node.pose.yaw_rad, t, self.vid)
                 self.links["vehicle"].conn.mav.send(zero)
                 if self.tlog is not None:
                     self.tlog.write(zero.get_msgbuf())

@@ -12,17 +12,21 @@ from mpf_outer.node import NodeConfig
 from .nodeloop import ORIGIN, DelayedLoop
 
 
+def _answer(tc1: int, ts1: int):
+    return M.MAVLink_timesync_message(tc1, ts1)
+
+
 def test_timesync_round_trip_and_offset():
     ts = TimeSync()
     req = ts.request(10.0)
     assert req.tc1 == 0 and req.ts1 == 10_000_000_000
     assert ts.request(10.5) is None                                   # one a second
     # the autopilot's clock is 4 s behind ours; 0.1 s up, 0.3 s down
-    assert ts.reply(tc1=int((10.1 - 4.0) * 1e9), ts1=req.ts1, t=10.4)
+    assert ts.reply(_answer(int((10.1 - 4.0) * 1e9), req.ts1), 10.4)
     assert ts.rtt_s == pytest.approx(0.4) and ts.offset_s == pytest.approx(4.0 + 0.1)   # off by half the asymmetry
-    assert not ts.reply(tc1=123, ts1=req.ts1, t=10.5)                # answered already
-    assert not ts.reply(tc1=123, ts1=999, t=10.5)                    # someone else's request
-    assert not ts.reply(tc1=0, ts1=req.ts1, t=10.5)                  # a request, not an answer
+    assert not ts.reply(_answer(123, req.ts1), 10.5)                # answered already
+    assert not ts.reply(_answer(123, 999), 10.5)                    # someone else's request
+    assert not ts.reply(_answer(0, req.ts1), 10.5)                  # a request, not an answer
 
 
 def test_timesync_takes_the_fastest_exchange_for_the_offset_and_forgets_a_restarted_clock():
@@ -30,10 +34,10 @@ def test_timesync_takes_the_fastest_exchange_for_the_offset_and_forgets_a_restar
     for k, rtt in enumerate((0.5, 0.1, 0.3)):
         t = 20.0 + 2 * k
         req = ts.request(t)
-        ts.reply(int((t + rtt / 2 - 7.0) * 1e9), req.ts1, t + rtt)
+        ts.reply(_answer(int((t + rtt / 2 - 7.0) * 1e9), req.ts1), t + rtt)
     assert ts.offset_s == pytest.approx(7.0) and ts.rtt_s == pytest.approx(0.3)
     req = ts.request(40.0)                                            # the autopilot rebooted: its clock restarts
-    ts.reply(int(0.05 * 1e9), req.ts1, 40.1)
+    ts.reply(_answer(int(0.05 * 1e9), req.ts1), 40.1)
     assert ts.offset_s == pytest.approx(40.0) and ts.rtt_s == pytest.approx(0.1)
 
 

@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from mpf_outer import mavlink_adapter as ma
 from mpf_outer.config import Limits
+from mpf_outer.profiles import profile_from_heartbeat
 from sitl.params import Params
 from sitl.rover import GUIDED, RoverVehicle
 
@@ -83,7 +84,8 @@ def test_bad_setpoints_never_reach_the_wire(speed, rate):
     (M.MAV_AUTOPILOT_ARDUPILOTMEGA, M.MAV_TYPE_QUADROTOR, None),
 ])
 def test_profile_from_heartbeat(autopilot, mav_type, profile):
-    assert ma.profile_for(autopilot, mav_type) == profile
+    found = profile_from_heartbeat(autopilot, mav_type)
+    assert (found and found.name) == profile
 
 
 def test_pose_from_global_position_int():

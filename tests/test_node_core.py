@@ -74,7 +74,7 @@ def test_auto_engage_sets_guided_and_arms_with_acks():
 
 
 def test_stamp_mapper_takes_the_least_delayed_offset():
-    from mpf_outer.node import StampMapper
+    from mpf_outer.nodeparts import StampMapper
     rng = np.random.default_rng(2)
     m = StampMapper(window=30)
     offset = 1234.5                            # the sender booted 1234.5 s after us
