@@ -36,7 +36,10 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
                     vehicle_model = {...overrides}, connection = "sitl" | a pymavlink string,
                     profile = "auto" | "ardupilot_rover" | "ardusub" | "px4_rover"
 
-Validation names the bad field (``vehicles[2].path.radius_m: must be > 0``).
+Every component is built when the file is loaded (each vehicle's
+controller, NodeConfig, model and start; the estimator, the target link and model, the
+links, the current, the timing), so a bad value fails here, before anything is run or
+started, and the error names the field (``vehicles[2].path.radius_m: must be > 0``).
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
-from mpf_outer.config import ControllerConfig, Limits, from_mapping
+from mpf_outer.config import ControllerConfig, Limits, check_keys, from_mapping
 from mpf_outer.errors import ConfigError
 from mpf_outer.estimator import EstimatorConfig
 from mpf_outer.fleetfile import (
@@ -59,6 +62,7 @@ from mpf_outer.fleetfile import (
     fleet_nodes_from_dict,
     number,
     read_fleet_file,
+    same_dim,
     table,
 )
 from sitl.environment import current_from_config
@@ -189,17 +193,29 @@ def _start(v: dict, where: str, dim: int) -> tuple[tuple, float]:
     return tuple(pos), math.radians(number(start, "yaw_deg", 0.0, f"{where}.start."))
 
 
+def _vehicle_model(v: dict, base: dict, where: str, dim: int) -> VehicleConfig:
+    """A vehicle's model: the ``[vehicle_model]`` table with its own overrides (named as the table
+    when it has none)."""
+    over = table(v, "vehicle_model", f"{where}.")
+    same_dim(over, dim, f"{where}.vehicle_model")
+    spec = deep_merge(base, over)
+    spec.setdefault("dim", dim)
+    return from_mapping(VehicleConfig, spec, where=f"{where}.vehicle_model" if over else "vehicle_model")
+
+
 def _vehicles(d: dict, nodes: FleetNodes) -> tuple:
     """Each vehicle: its node's part, and where it starts and what boat it is in the simulation."""
     base_model = table(d, "vehicle_model")
+    same_dim(base_model, nodes.dim, "vehicle_model")
+    check_keys(VehicleConfig, base_model, where="vehicle_model")
     out = []
     for k, (v, nv) in enumerate(zip(d["vehicles"], nodes.vehicles)):
         where = f"vehicles[{k}]"
         pos, yaw = _start(v, where, nodes.dim)
-        model_spec = deep_merge(base_model, v.get("vehicle_model", {}))
-        model_spec.setdefault("dim", nodes.dim)
-        model = from_mapping(VehicleConfig, model_spec, where=f"{where}.vehicle_model")
-        out.append(VehicleSpec(**vars(nv), start_pos_ned_m=pos, start_yaw_rad=yaw, model=model))
+        if "name" in v and (not isinstance(v["name"], str) or not v["name"]):
+            raise ConfigError(f"{where}.name: expected a non-empty string, got {v['name']!r}")
+        out.append(VehicleSpec(**vars(nv), start_pos_ned_m=pos, start_yaw_rad=yaw,
+                               model=_vehicle_model(v, base_model, where, nodes.dim)))
     return tuple(out)
 
 
@@ -208,35 +224,61 @@ def _environment(d: dict) -> tuple:
     bad = set(env) - {"current", "rate_disturbance_rads"}
     if bad:
         raise ConfigError(f"environment.{sorted(bad)[0]}: unknown key; known: current, rate_disturbance_rads")
-    current_spec = dict(env.get("current", {"type": "none"}))
+    current_spec = dict(table(env, "current", "environment.") if "current" in env else {"type": "none"})
     return (current_spec, current_from_config(current_spec, where="environment.current"),
             number(env, "rate_disturbance_rads", 0.0, "environment."))
 
 
-def scenario_from_dict(d: dict) -> Scenario:
-    """Validate a merged fleet-file dictionary into a :class:`Scenario`: the nodes' part
-    (``mpf_outer.fleetfile``), then the simulation's."""
-    nodes = fleet_nodes_from_dict(d)
+def _timing(d: dict, control_rate_hz: float) -> dict:
+    """The run's length, its physics rate, the transient the metrics skip, the seed and a SITL's speed-up."""
     duration = number(d, "duration_s", 900.0, "", positive=True)
-    physics_rate = number(d, "physics_rate_hz", 2.0 * nodes.control_rate_hz, "", positive=True)
+    physics_rate = number(d, "physics_rate_hz", 2.0 * control_rate_hz, "", positive=True)
+    sub = physics_rate / control_rate_hz            # the simulation steps the physics this many times per control step
+    if sub < 1.0 - 1e-9 or abs(sub - round(sub)) > 1e-9 * sub:
+        raise ConfigError(f"physics_rate_hz: a whole multiple of control_rate_hz ({control_rate_hz:g} Hz), "
+                          f"got {physics_rate:g}")
     transient = number(d, "transient_s", duration / 3.0, "")
     if not 0.0 <= transient < duration:
         raise ConfigError(f"transient_s: must be in [0, duration_s={duration}), got {transient}")
     seed = number(d, "seed", 1, "", integer=True)
+    if seed < 0:
+        raise ConfigError(f"seed: an integer >= 0, got {seed}")
     speedup = number(d, "speedup", 8.0, "", positive=True) if "speedup" in d else None
-    target_spec = {k: v for k, v in d.get("target", {"type": "circle"}).items() if k not in TARGET_LINK_KEYS}
-    target = None if target_spec.get("type") == "external" else target_from_config(target_spec, where="target")
+    return dict(duration_s=duration, physics_rate_hz=physics_rate, transient_s=transient, seed=seed, speedup=speedup)
+
+
+def _target_model(d: dict) -> tuple:
+    """The target's model table (its ``[target]`` less how the nodes hear it) and the model; None for
+    ``type = "external"``, a real target."""
+    spec = {k: v for k, v in d.get("target", {"type": "circle"}).items() if k not in TARGET_LINK_KEYS}
+    return spec, None if spec.get("type") == "external" else target_from_config(spec, where="target")
+
+
+def _links(d: dict, nodes: FleetNodes) -> tuple:
+    """How the target's fixes reach the vehicles, and the vehicles' messages each other."""
     fixes = from_mapping(FixConfig, table(d, "target_fixes"), where="target_fixes")
-    current_spec, current, rate_dist = _environment(d)
     comm = {k: v for k, v in table(d, "communication").items() if k not in ("graph", "connection")}
     link = from_mapping(LinkConfig, comm, where="communication")
+    return fixes, Communication(nodes.edges, nodes.graph, link)
+
+
+def scenario_from_dict(d: dict) -> Scenario:
+    """Validate a merged fleet-file dictionary into a :class:`Scenario`: the nodes' part
+    (``mpf_outer.fleetfile``: every vehicle's controller and NodeConfig, the estimator, the target link),
+    then the simulation's (the run's timing, the target's model, the links, the current, each vehicle's
+    start and model), every component built now."""
+    nodes = fleet_nodes_from_dict(d)
+    description = d.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"description: expected a string, got {description!r}")
+    target_spec, target = _target_model(d)
+    fixes, communication = _links(d, nodes)
+    current_spec, current, rate_dist = _environment(d)
     return Scenario(
-        name=nodes.name, description=str(d.get("description", "")),
-        duration_s=duration, seed=seed, control_rate_hz=nodes.control_rate_hz, physics_rate_hz=physics_rate,
-        transient_s=transient, dim=nodes.dim, origin=nodes.origin, target=target,
-        target_spec=target_spec, fixes=fixes, estimator=nodes.estimator,
-        communication=Communication(nodes.edges, nodes.graph, link),
-        target_link=nodes.target_link, mesh_connection=nodes.mesh_connection, node=nodes.node, speedup=speedup,
+        name=nodes.name, description=description, **_timing(d, nodes.control_rate_hz),
+        control_rate_hz=nodes.control_rate_hz, dim=nodes.dim, origin=nodes.origin, target=target,
+        target_spec=target_spec, fixes=fixes, estimator=nodes.estimator, communication=communication,
+        target_link=nodes.target_link, mesh_connection=nodes.mesh_connection, node=nodes.node,
         current=current, current_spec=current_spec, rate_disturbance_rads=rate_dist,
         vehicles=_vehicles(d, nodes), source=copy.deepcopy(d), nodes=nodes,
     )

@@ -158,6 +158,21 @@ class ControllerConfig:
         return "sliding" if self.rho_ms > 0.0 else "nominal"
 
 
+def check_keys(cls, spec, *, where: str) -> None:
+    """``spec`` is a table whose every key is a field of the dataclass ``cls``; else an error naming
+    the key (with a suggestion when one is close)."""
+    import difflib
+
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{where}: expected a table, got {type(spec).__name__}")
+    names = {f.name for f in fields(cls)}
+    for key in spec:
+        if key not in names:
+            close = difflib.get_close_matches(key, sorted(names), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(sorted(names))}"
+            raise ConfigError(f"{where}.{key}: unknown key{hint}")
+
+
 def from_mapping(cls, spec, *, where: str, nested: dict | None = None):
     """Build the frozen dataclass ``cls`` from a TOML table, naming bad fields.
 
@@ -165,19 +180,11 @@ def from_mapping(cls, spec, *, where: str, nested: dict | None = None):
     become tuples; ``nested`` maps a field name to the dataclass its sub-table
     builds (e.g. ``{"limits": Limits}``). Validation is the dataclass's own.
     """
-    import difflib
-
     if spec is None:
         spec = {}
-    if not isinstance(spec, dict):
-        raise ConfigError(f"{where}: expected a table, got {type(spec).__name__}")
-    names = {f.name for f in fields(cls)}
+    check_keys(cls, spec, where=where)
     kwargs = {}
     for key, value in spec.items():
-        if key not in names:
-            close = difflib.get_close_matches(key, sorted(names), n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(sorted(names))}"
-            raise ConfigError(f"{where}.{key}: unknown key{hint}")
         if nested and key in nested:
             value = from_mapping(nested[key], value, where=f"{where}.{key}")
         elif isinstance(value, list):

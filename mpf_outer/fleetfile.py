@@ -26,21 +26,25 @@ The node's part of a fleet file (every table optional except ``[[vehicles]]``)::
 
 ``extends`` starts from a built-in scenario or another file and deep-merges this
 one over it (tables key by key, a table whose ``type`` changes whole, arrays such
-as ``vehicles`` replace). Every value is validated when the file is read (a bad
-``[node]`` value fails here, not inside a node started later), and an error names
-the field: ``vehicles[1].path.radius_m: must be > 0, got 0``.
+as ``vehicles`` replace). Every value is validated when the file is read: each
+vehicle's path, controller and NodeConfig (its system id, neighbours, profile and
+the ``[node]`` table), the estimator and the target link are built then, so a bad
+value fails here, not inside a node started later, and an error names the field:
+``vehicles[1].path.radius_m: must be > 0, got 0``, ``node.auto_engage: expected
+true or false, got 'yes'``.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path as FsPath
 
-from .config import ControllerConfig, controller_from_mapping, from_mapping
+from .config import ControllerConfig, Limits, check_keys, controller_from_mapping, from_mapping
 from .controller import CmpfController
 from .errors import ConfigError
 from .estimator import EstimatorConfig, TargetEstimator
@@ -58,6 +62,7 @@ TOP_KEYS = {                     # every top-level key of a fleet file (the simu
 TARGET_LINK_KEYS = {"sysid", "connection", "source", "n2k_interface", "n2k_channel"}
 VEHICLE_KEYS = {"id", "path", "gamma0_m", "controller", "connection", "profile"}
 SIM_VEHICLE_KEYS = {"start", "vehicle_model", "name"}          # read by fleet.scenario
+ORIGIN_KEYS = ("lat_deg", "lon_deg", "alt_m")
 NODE_FLEET_KEYS = {"vehicle_sysid", "target_sysid", "origin", "neighbours", "fleet_sysids", "profile",
                    "control_rate_hz", "neighbour_period_s"}    # set from the rest of the fleet file
 
@@ -213,6 +218,49 @@ class FleetNodes:
     mesh_connection: str | None
     node: dict                       # NodeConfig fields common to every node
     vehicles: tuple                  # NodeVehicle, in the file's order
+    origin_lla: tuple | None = None  # (lat_deg, lon_deg, alt_m); None: no [origin] (in-process simulation only)
+    node_configs: tuple = ()         # each vehicle's NodeConfig, in the file's order; () without an origin
+
+
+def same_dim(spec: dict, dim: int, where: str) -> None:
+    """A component's table may repeat the fleet file's ``dim``, never contradict it."""
+    if "dim" in spec and spec["dim"] != dim:
+        raise ConfigError(f"{where}.dim: {spec['dim']!r} in a dim = {dim} fleet file (set dim once, at the top)")
+
+
+def _top(d: dict) -> tuple[str, float, int]:
+    """The fleet's name, control rate and dimension."""
+    unknown = set(d) - TOP_KEYS
+    if unknown:
+        raise ConfigError(f"unknown top-level key(s): {', '.join(sorted(unknown))}")
+    name = d.get("name", "scenario")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"name: expected a non-empty string, got {name!r}")
+    control_rate = number(d, "control_rate_hz", 10.0, "", positive=True)
+    if control_rate < 2.0:
+        raise ConfigError(f"control_rate_hz: must be >= 2 Hz (setpoint streams time out), got {control_rate}")
+    dim = number(d, "dim", 2, "", integer=True)
+    if dim not in (2, 3):
+        raise ConfigError(f"dim: must be 2 or 3, got {dim}")
+    return name, control_rate, dim
+
+
+def _origin(d: dict) -> tuple | None:
+    """The fleet's geodetic origin ``(lat_deg, lon_deg, alt_m)``; None for a file without ``[origin]``
+    (enough for the in-process simulation; a run over MAVLink needs one)."""
+    if "origin" not in d:
+        return None
+    o = table(d, "origin")
+    bad = set(o) - set(ORIGIN_KEYS)
+    if bad:
+        raise ConfigError(f"origin.{sorted(bad)[0]}: unknown key; known: {', '.join(ORIGIN_KEYS)}")
+    for key in ("lat_deg", "lon_deg"):
+        if key not in o:
+            raise ConfigError(f"origin.{key}: required (the fleet's geodetic origin: lat_deg, lon_deg; alt_m optional)")
+    lat, lon, alt = (number(o, key, 0.0, "origin.") for key in ORIGIN_KEYS)
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise ConfigError(f"origin: latitude/longitude out of range ({lat}, {lon})")
+    return lat, lon, alt
 
 
 def _vehicle(v, k: int, dim: int, base_ctrl: dict, ids: list) -> NodeVehicle:
@@ -223,17 +271,22 @@ def _vehicle(v, k: int, dim: int, base_ctrl: dict, ids: list) -> NodeVehicle:
     if bad:
         raise ConfigError(f"{where}.{sorted(bad)[0]}: unknown key")
     vid = number(v, "id", k + 1, f"{where}.", integer=True)
+    if not 1 <= vid <= 255:
+        raise ConfigError(f"{where}.id: {vid} is not a MAVLink system id (1..255)")
     if vid in ids:
         raise ConfigError(f"{where}.id: duplicate vehicle id {vid}")
     if "path" not in v:
         raise ConfigError(f"{where}.path: required (e.g. {{type = \"circle\", radius_m = 25}})")
-    path_spec = dict(v["path"])
+    path_spec = dict(table(v, "path", f"{where}."))
     path = path_from_config(path_spec, where=f"{where}.path")
     if path.dim != dim:
         raise ConfigError(f"{where}.path: a {path.dim}D path in a dim = {dim} scenario")
-    ctrl_spec = deep_merge(base_ctrl, v.get("controller", {}))
+    ctrl_over = table(v, "controller", f"{where}.")
+    same_dim(ctrl_over, dim, f"{where}.controller")
+    ctrl_spec = deep_merge(base_ctrl, ctrl_over)
     ctrl_spec.setdefault("dim", dim)
-    ctrl = controller_from_mapping(ctrl_spec, where=f"{where}.controller")
+    # without its own overrides a vehicle's controller is the [controller] table's, and named so
+    ctrl = controller_from_mapping(ctrl_spec, where=f"{where}.controller" if ctrl_over else "controller")
     gamma0 = number(v, "gamma0_m", 0.0, f"{where}.")
     connection = v.get("connection", "sitl")
     if not isinstance(connection, str) or not connection:
@@ -242,6 +295,26 @@ def _vehicle(v, k: int, dim: int, base_ctrl: dict, ids: list) -> NodeVehicle:
     if profile != "auto" and profile not in PROFILES:
         raise ConfigError(f"{where}.profile: one of auto, {', '.join(PROFILES)}; got {profile!r}")
     return NodeVehicle(vid, path, path_spec, gamma0, ctrl, connection, profile)
+
+
+def _vehicles(d: dict, dim: int, target_link: TargetLink) -> tuple:
+    """Every ``[[vehicles]]`` entry's node part, each with its own MAVLink system id."""
+    raw = d.get("vehicles")
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError("vehicles: at least one [[vehicles]] entry is required")
+    base_ctrl = table(d, "controller")
+    same_dim(base_ctrl, dim, "controller")
+    check_keys(ControllerConfig, base_ctrl, where="controller")      # named here, not in each vehicle
+    if "limits" in base_ctrl:
+        check_keys(Limits, base_ctrl["limits"], where="controller.limits")
+    vehicles, ids = [], []
+    for k, v in enumerate(raw):
+        vehicles.append(_vehicle(v, k, dim, base_ctrl, ids))
+        ids.append(vehicles[-1].id)
+    if target_link.sysid in ids:
+        raise ConfigError(f"target.sysid: {target_link.sysid} is vehicles[{ids.index(target_link.sysid)}].id too; "
+                          f"the target and every vehicle need their own MAVLink system id")
+    return tuple(vehicles)
 
 
 def _estimator(d: dict) -> EstimatorConfig:
@@ -257,52 +330,65 @@ def _estimator(d: dict) -> EstimatorConfig:
     return from_mapping(EstimatorConfig, spec, where="estimator")
 
 
-def _node_table(d: dict, ids: list, control_rate: float) -> dict:
-    node = table(d, "node")
-    for key in node:
-        if key in NODE_FLEET_KEYS:
-            raise ConfigError(f"node.{key}: set elsewhere in the fleet file (vehicles, target, origin, communication)")
-        if key not in NODE_KEYS:
-            raise ConfigError(f"node.{key}: unknown key; known: {', '.join(sorted(set(NODE_KEYS) - NODE_FLEET_KEYS))}")
-    try:                                 # every value checked now, not in a node started later
-        NodeConfig(vehicle_sysid=ids[0] if 1 <= ids[0] <= 255 else 1, target_sysid=255 if ids[0] != 255 else 254,
-                   origin=(0.0, 0.0, 0.0), control_rate_hz=control_rate, **node)
-    except TypeError as exc:
-        raise ConfigError(f"node: {exc}") from None
-    return dict(node)
-
-
-def fleet_nodes_from_dict(d: dict) -> FleetNodes:
-    """Validate the node's part of a merged fleet-file dictionary."""
-    unknown = set(d) - TOP_KEYS
-    if unknown:
-        raise ConfigError(f"unknown top-level key(s): {', '.join(sorted(unknown))}")
-    control_rate = number(d, "control_rate_hz", 10.0, "", positive=True)
-    if control_rate < 2.0:
-        raise ConfigError(f"control_rate_hz: must be >= 2 Hz (setpoint streams time out), got {control_rate}")
-    dim = number(d, "dim", 2, "", integer=True)
-    if dim not in (2, 3):
-        raise ConfigError(f"dim: must be 2 or 3, got {dim}")
-    target_link = target_link_from_config(table(d, "target"))
-    raw = d.get("vehicles")
-    if not isinstance(raw, list) or not raw:
-        raise ConfigError("vehicles: at least one [[vehicles]] entry is required")
-    base_ctrl = table(d, "controller")
-    vehicles, ids = [], []
-    for k, v in enumerate(raw):
-        vehicles.append(_vehicle(v, k, dim, base_ctrl, ids))
-        ids.append(vehicles[-1].id)
-    comm = dict(table(d, "communication"))
+def _communication(d: dict, ids: list) -> tuple:
+    """The nodes' graph (pairs of vehicle indices and its name), their message period and shared link."""
+    comm = table(d, "communication")
     graph = comm.get("graph", "all_to_all")
     mesh = comm.get("connection")
     if mesh is not None and (not isinstance(mesh, str) or not mesh):
         raise ConfigError(f"communication.connection: a pymavlink connection string, got {mesh!r}")
-    return FleetNodes(
-        name=str(d.get("name", "scenario")), control_rate_hz=control_rate, dim=dim, origin=dict(table(d, "origin")),
-        target_link=target_link, estimator=_estimator(d), edges=graph_edges(graph, ids, "communication.graph"),
-        graph=graph if isinstance(graph, str) else "edges",
-        neighbour_period_s=number(comm, "period_s", 1.0, "communication.", positive=True), mesh_connection=mesh,
-        node=_node_table(d, ids, control_rate), vehicles=tuple(vehicles))
+    return (graph_edges(graph, ids, "communication.graph"), graph if isinstance(graph, str) else "edges",
+            number(comm, "period_s", 1.0, "communication.", positive=True), mesh)
+
+
+NODE_BOOLS = {f.name for f in dataclasses.fields(NodeConfig) if isinstance(f.default, bool)}
+
+
+def _node_table(d: dict) -> dict:
+    """The ``[node]`` table: NodeConfig fields the rest of the fleet file does not set. Its values are
+    checked by every vehicle's NodeConfig (:func:`_node_configs`), and true/false ones here (NodeConfig
+    would take any value as one)."""
+    node = table(d, "node")
+    for key, value in node.items():
+        if key in NODE_FLEET_KEYS:
+            raise ConfigError(f"node.{key}: set elsewhere in the fleet file (vehicles, target, origin, communication)")
+        if key not in NODE_KEYS:
+            raise ConfigError(f"node.{key}: unknown key; known: {', '.join(sorted(set(NODE_KEYS) - NODE_FLEET_KEYS))}")
+        if key in NODE_BOOLS and not isinstance(value, bool):
+            raise ConfigError(f"node.{key}: expected true or false, got {value!r}")
+    return dict(node)
+
+
+def _node_configs(fleet: FleetNodes) -> tuple:
+    """Every vehicle's NodeConfig (its system id, neighbours, profile, the ``[node]`` table), built when the
+    file is read: a bad value fails here, not in a node started later. Without an origin they are built
+    against a stand-in one, to check them, and not kept (:func:`node_config` then asks for the origin)."""
+    ids = tuple(v.id for v in fleet.vehicles)
+    out = []
+    for v in fleet.vehicles:
+        kwargs = dict(vehicle_sysid=v.id, target_sysid=fleet.target_link.sysid,
+                      origin=fleet.origin_lla or (0.0, 0.0, 0.0), neighbours=neighbour_ids(fleet, v.id),
+                      fleet_sysids=ids, profile=v.profile, control_rate_hz=fleet.control_rate_hz,
+                      neighbour_period_s=fleet.neighbour_period_s)
+        kwargs.update(fleet.node)
+        try:
+            out.append(NodeConfig(**kwargs))
+        except TypeError as exc:          # a wrongly typed value in [node]
+            raise ConfigError(f"node: {exc}") from None
+    return tuple(out) if fleet.origin_lla is not None else ()
+
+
+def fleet_nodes_from_dict(d: dict) -> FleetNodes:
+    """Validate the node's part of a merged fleet-file dictionary, every vehicle's NodeConfig built."""
+    name, control_rate, dim = _top(d)
+    target_link = target_link_from_config(table(d, "target"))
+    vehicles = _vehicles(d, dim, target_link)
+    edges, graph, period, mesh = _communication(d, [v.id for v in vehicles])
+    fleet = FleetNodes(
+        name=name, control_rate_hz=control_rate, dim=dim, origin=dict(table(d, "origin")), target_link=target_link,
+        estimator=_estimator(d), edges=edges, graph=graph, neighbour_period_s=period, mesh_connection=mesh,
+        node=_node_table(d), vehicles=vehicles, origin_lla=_origin(d))
+    return dataclasses.replace(fleet, node_configs=_node_configs(fleet))
 
 
 def load_fleet_nodes(name_or_path: str) -> FleetNodes:
@@ -334,30 +420,20 @@ def neighbour_ids(fleet: FleetNodes, vehicle_id: int) -> tuple:
 
 
 def geodetic_origin(fleet: FleetNodes) -> tuple:
-    o = fleet.origin
-    try:
-        lat, lon, alt = float(o["lat_deg"]), float(o["lon_deg"]), float(o.get("alt_m", 0.0))
-    except (KeyError, TypeError, ValueError):
-        raise ConfigError("origin: lat_deg and lon_deg are required to run over MAVLink (alt_m optional)") from None
-    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-        raise ConfigError(f"origin: latitude/longitude out of range ({lat}, {lon})")
-    return lat, lon, alt
+    if fleet.origin_lla is None:
+        raise ConfigError("origin: lat_deg and lon_deg are required to run over MAVLink (alt_m optional)")
+    return fleet.origin_lla
 
 
 def node_config(fleet: FleetNodes, vehicle_id: int, **overrides) -> NodeConfig:
-    spec = vehicle_spec(fleet, vehicle_id)
-    ids = [v.id for v in fleet.vehicles]
-    for vid in ids:
-        if not 1 <= vid <= 255:
-            raise ConfigError(f"vehicles: id {vid} is not a MAVLink system id (1..255)")
-    kwargs = dict(vehicle_sysid=vehicle_id, target_sysid=fleet.target_link.sysid, origin=geodetic_origin(fleet),
-                  neighbours=neighbour_ids(fleet, vehicle_id), fleet_sysids=tuple(ids), profile=spec.profile,
-                  control_rate_hz=fleet.control_rate_hz, neighbour_period_s=fleet.neighbour_period_s)
-    kwargs.update(fleet.node)
-    kwargs.update({k: v for k, v in overrides.items() if v is not None})
+    """Vehicle ``vehicle_id``'s NodeConfig as the file built it, with ``overrides`` (None: not given)."""
+    vehicle_spec(fleet, vehicle_id)
+    geodetic_origin(fleet)
+    cfg = fleet.node_configs[[v.id for v in fleet.vehicles].index(vehicle_id)]
+    over = {k: v for k, v in overrides.items() if v is not None}
     try:
-        return NodeConfig(**kwargs)
-    except TypeError as exc:          # a wrongly typed value in [node]
+        return dataclasses.replace(cfg, **over) if over else cfg
+    except TypeError as exc:          # not a NodeConfig field
         raise ConfigError(f"node: {exc}") from None
 
 
@@ -376,4 +452,4 @@ def node_links(fleet: FleetNodes, vehicle_id: int) -> NodeLinks:
 
 __all__ = ["BUILTIN", "FleetNodes", "NodeVehicle", "TargetLink", "NodeLinks", "read_fleet_file", "deep_merge",
            "fleet_nodes_from_dict", "load_fleet_nodes", "node_for", "node_config", "node_links", "neighbour_ids",
-           "geodetic_origin", "vehicle_spec", "number", "table", "graph_edges"]
+           "geodetic_origin", "vehicle_spec", "number", "table", "graph_edges", "same_dim"]

@@ -80,9 +80,9 @@ def test_vehicle_connection_and_profile_are_validated():
         scenario_from_dict({**base, "vehicles": [{"id": 1, "path": {"type": "circle", "radius_m": 25.0}, "profile": "ardurover"}]})
     with pytest.raises(ConfigError, match=r"vehicles\[0\].connection"):
         scenario_from_dict({**base, "vehicles": [{"id": 1, "path": {"type": "circle", "radius_m": 25.0}, "connection": 5760}]})
-    scn = scenario_from_dict({**base, "vehicles": [{"id": 300, "path": {"type": "circle", "radius_m": 25.0}}]})
-    with pytest.raises(ConfigError, match="not a MAVLink system id"):
-        node_for(scn, 300)
+    with pytest.raises(ConfigError, match=r"vehicles\[0\].id: 300 is not a MAVLink system id"):
+        scenario_from_dict({**base, "vehicles": [{"id": 300, "path": {"type": "circle", "radius_m": 25.0}}]})
+    scn = scenario_from_dict({**base, "vehicles": [{"id": 1, "path": {"type": "circle", "radius_m": 25.0}}]})
     from fleet.sim import simulate
     with pytest.raises(ConfigError, match="external"):
         simulate(scn)
