@@ -295,7 +295,8 @@ def cmd_faults(args) -> int:
 
 
 def cmd_sitl(args) -> int:
-    """The SITL vehicles and target of a fleet file, on UDP ports from --port (what `mpf-sitl` is for one).
+    """The SITL vehicles and target of a fleet file, on UDP ports from --port: the way to run a SITL from a
+    file (`mpf-sitl` takes flags only; the fleet file is the one schema).
 
     ``--lockstep``: simulation time advances in ticks answered by every node (``sitl/lockstep.py``),
     with the nodes' mesh (``--hub-port``) and the links' faults (``--faults``) simulated here."""
@@ -308,6 +309,8 @@ def cmd_sitl(args) -> int:
     from .scenario import load_scenario
 
     scn = load_scenario(args.scenario)
+    if not hasattr(args, "speedup"):                    # not given: the fleet file's
+        args.speedup = scn.speedup if scn.speedup is not None else 1.0
     if not args.lockstep and (args.speedup is None or args.hub_port is not None or args.faults or args.expect_node
                               or args.stop_node):
         raise MpfError("--speedup max, --hub-port, --faults, --expect-node and --stop-node need --lockstep")
@@ -562,8 +565,9 @@ def _sitl_commands(sub) -> None:
     st.add_argument("scenario")
     st.add_argument("--port", type=_port, default=5760, help="first vehicle's UDP port; the target after the last")
     st.add_argument("--bind", default="127.0.0.1")
-    st.add_argument("--speedup", type=_speedup, default=1.0,
-                    help="simulated s per wall s (default 1); with --lockstep a ceiling, or 'max'")
+    st.add_argument("--speedup", type=_speedup, default=argparse.SUPPRESS,
+                    help="simulated s per wall s (default: the fleet file's speedup, else 1); with --lockstep a "
+                         "ceiling, or 'max'")
     st.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S simulated seconds")
     st.add_argument("--out", type=_hostport, action="append", default=[], metavar="HOST:PORT",
                     help="also stream every vehicle's and the target's messages to HOST:PORT (e.g. a hub)")

@@ -2,9 +2,12 @@
 MAVLink hub the nodes share (the part mavlink-router plays in the field).
 
 :func:`sitl_endpoints` builds, from the fleet file's one schema, a SITL vehicle
-per ``[[vehicles]]`` entry (its start pose, vehicle model and the scenario's
-current, with the fleet origin as home) and the target (its model, fix period,
-noise and loss), each on its own UDP port.
+per ``[[vehicles]]`` entry (its start pose, frame, vehicle model and the
+scenario's current, with the fleet origin as home) and the target (its model,
+fix period, noise and loss), each on its own UDP port. It is the one way to run
+a SITL from a file (``mpf-fleet sitl FLEET.toml``): ``sitl/`` parses no file of
+its own, and the fleet file's tables are read by ``fleet.scenario`` with the
+parsers ``sitl/`` has for its parts (targets, currents, the vehicle model).
 
 :class:`Hub` is a UDP hub: every datagram a peer sends goes to every other peer
 it has heard from, whole and unparsed, as mavlink-router's UDP server
@@ -31,6 +34,9 @@ from .pump import Pumped
 from .scenario import Scenario
 
 
+FRAME_CLASS = {"boat": 2, "rover": 1}      # a vehicle's ``frame`` as the SITL's FRAME_CLASS parameter
+
+
 def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", outs: tuple = (),
                    key: bytes | None = None) -> list[Endpoint]:
     """SITL vehicles (ports ``base_port + k``, also streaming to ``outs``) and the target (``base_port + N``,
@@ -41,12 +47,11 @@ def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", o
         raise ConfigError("dim = 3: the SITL vehicle is a planar Rover/Boat")
     home = geodetic_origin(scn)
     eps = []
-    for k, v in enumerate(scn.vehicles):
-        if not 1 <= v.id <= 255:
-            raise ConfigError(f"vehicles[{k}].id: {v.id} is not a MAVLink system id (1..255)")
+    for k, v in enumerate(scn.vehicles):           # (ids 1..255: the fleet file's load checked them)
         veh = RoverVehicle(sysid=v.id, home=home, start=StartPose(v.start_pos_ned_m[0], v.start_pos_ned_m[1],
                                                                   v.start_yaw_rad),
-                           vehicle=v.model, current=scn.current, params=Params({"FRAME_CLASS": 2}),
+                           vehicle=v.model, current=scn.current,
+                           params=Params({"FRAME_CLASS": FRAME_CLASS[v.frame]}),
                            rng=np.random.default_rng(scn.seed * 1000 + v.id))
         eps.append(Endpoint(veh, v.id, 0 if base_port == 0 else base_port + k, bind, outs, key))
     f = scn.fixes

@@ -34,9 +34,13 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
     [[vehicles]]    id (= its MAVLink system id), start = {north_m, east_m, down_m, yaw_deg},
                     path = {type = ...}, gamma0_m, controller = {...overrides},
                     vehicle_model = {...overrides}, connection = "sitl" | a pymavlink string,
-                    profile = "auto" | "ardupilot_rover" | "ardusub" | "px4_rover"
+                    profile = "auto" | "ardupilot_rover" | "ardusub" | "px4_rover",
+                    frame = "boat" | "rover" (the SITL vehicle's FRAME_CLASS)
 
-Every component is built when the file is loaded (each vehicle's
+This is the one schema: ``mpf-fleet sim`` runs it in process, ``mpf-fleet sitl`` runs
+its vehicles and target as a MAVLink SITL (``fleet.loopback.sitl_endpoints``; ports
+from ``--port``), ``mpf-fleet run`` both with a node per vehicle, ``mpf-outer run
+--fleet`` one node. Every component is built when the file is loaded (each vehicle's
 controller, NodeConfig, model and start; the estimator, the target link and model, the
 links, the current, the timing), so a bad value fails here, before anything is run or
 started, and the error names the field (``vehicles[2].path.radius_m: must be > 0``).
@@ -126,6 +130,7 @@ class VehicleSpec(NodeVehicle):
     start_pos_ned_m: tuple = (0.0, 0.0)
     start_yaw_rad: float = 0.0
     model: VehicleConfig = None
+    frame: str = "boat"           # the SITL vehicle's: "boat" (FRAME_CLASS 2) or "rover" (1)
 
 
 @dataclass(frozen=True)
@@ -193,6 +198,9 @@ def _start(v: dict, where: str, dim: int) -> tuple[tuple, float]:
     return tuple(pos), math.radians(number(start, "yaw_deg", 0.0, f"{where}.start."))
 
 
+FRAMES = ("boat", "rover")           # a SITL vehicle's FRAME_CLASS 2 / 1 (its HEARTBEAT's MAV_TYPE)
+
+
 def _vehicle_model(v: dict, base: dict, where: str, dim: int) -> VehicleConfig:
     """A vehicle's model: the ``[vehicle_model]`` table with its own overrides (named as the table
     when it has none)."""
@@ -212,10 +220,13 @@ def _vehicles(d: dict, nodes: FleetNodes) -> tuple:
     for k, (v, nv) in enumerate(zip(d["vehicles"], nodes.vehicles)):
         where = f"vehicles[{k}]"
         pos, yaw = _start(v, where, nodes.dim)
+        frame = v.get("frame", "boat")
+        if frame not in FRAMES:
+            raise ConfigError(f"{where}.frame: 'boat' or 'rover' (the SITL vehicle's FRAME_CLASS), got {frame!r}")
         if "name" in v and (not isinstance(v["name"], str) or not v["name"]):
             raise ConfigError(f"{where}.name: expected a non-empty string, got {v['name']!r}")
         out.append(VehicleSpec(**vars(nv), start_pos_ned_m=pos, start_yaw_rad=yaw,
-                               model=_vehicle_model(v, base_model, where, nodes.dim)))
+                               model=_vehicle_model(v, base_model, where, nodes.dim), frame=frame))
     return tuple(out)
 
 

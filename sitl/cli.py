@@ -10,6 +10,11 @@ Vehicle ``k`` (0-based) has system id ``S + k`` and listens on UDP port
 vehicle also streams to each ``--out``. Connect with
 ``mavproxy.py --master udpout:127.0.0.1:5760`` or point QGroundControl's UDP
 link at the vehicle's port. Stops cleanly on SIGINT / SIGTERM.
+
+The vehicles and target of a fleet file (start poses, frames, models, the
+target's model and fixes, the current): ``mpf-fleet sitl FLEET.toml``, which
+builds them with this package's parts from the fleet file, the one schema
+(``mpf-sitl --config`` is refused with that advice).
 """
 
 from __future__ import annotations
@@ -46,10 +51,14 @@ def _home(text: str):
     return lat, lon, alt, hdg
 
 
+CONFIG_GONE = ("a SITL from a file is `mpf-fleet sitl FLEET.toml` (the fleet file is the one schema: its "
+               "[[vehicles]] start, frame and vehicle_model, its [target], [target_fixes] and [environment]; "
+               "ports from --port)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mpf-sitl", description=__doc__.splitlines()[0])
-    p.add_argument("--config", metavar="FILE.toml",
-                   help="vehicles (sysid, port, start pose, frame) and target from a TOML file; see sitl/cli.py")
+    p.add_argument("--config", metavar="FILE.toml", help=f"gone: {CONFIG_GONE}")
     p.add_argument("--count", type=int, default=1, help="number of vehicles (default 1)")
     p.add_argument("--sysid", type=int, default=1, help="system id of the first vehicle (default 1)")
     p.add_argument("--port", type=_port, default=5760, help="UDP port of the first vehicle (default 5760)")
@@ -86,80 +95,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_CONFIG_KEYS = {"home", "speedup", "out", "key", "gps_delay_s", "vehicles", "target"}
-_VEHICLE_KEYS = {"sysid", "port", "north_m", "east_m", "yaw_deg", "frame"}
-_TARGET_KEYS = {"sysid", "port", "period_s", "noise_m", "radius_m", "speed_ms", "center_north_m", "center_east_m"}
-
-
-def _check_keys(table, allowed, where):
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: expected a table")
-    bad = set(table) - allowed
-    if bad:
-        raise ConfigError(f"{where}.{sorted(bad)[0]}: unknown key; known: {', '.join(sorted(allowed))}")
-
-
-def endpoints_from_toml(path: str) -> tuple[list[Endpoint], float]:
-    """A SITL fleet from a TOML file::
-
-        home = [41.185, -8.705, 0.0]        # lat, lon, alt of the shared NED origin
-        speedup = 1.0
-        out = ["127.0.0.1:14550"]
-        [[vehicles]]                        # one table per vehicle
-        sysid = 1
-        port = 5760
-        north_m = 0.0                       # start pose in the NED frame at home
-        east_m = 0.0
-        yaw_deg = 45.0
-        frame = "boat"                      # or "rover"
-        [target]                            # optional: the paper's target, 60 m circle at 0.5 m/s
-        sysid = 100
-        port = 5770
-        period_s = 1.0
-        noise_m = 1.0
-    """
-    import tomllib
-
-    try:
-        with open(path, "rb") as fh:
-            d = tomllib.load(fh)
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: {exc}") from None
-    _check_keys(d, _CONFIG_KEYS, "sitl")
-    home = d.get("home", [41.185, -8.705, 0.0])
-    if not (isinstance(home, list) and len(home) == 3 and all(isinstance(x, (int, float)) for x in home)):
-        raise ConfigError("sitl.home: expected [lat_deg, lon_deg, alt_m]")
-    key = signing_key(d["key"]) if d.get("key") else None
-    outs = tuple(_hostport(o) for o in d.get("out", []))
-    eps = []
-    for k, v in enumerate(d.get("vehicles", [])):
-        where = f"vehicles[{k}]"
-        _check_keys(v, _VEHICLE_KEYS, where)
-        for name in ("sysid", "port"):
-            if not isinstance(v.get(name), int):
-                raise ConfigError(f"{where}.{name}: required integer")
-        if v.get("frame", "boat") not in ("boat", "rover"):
-            raise ConfigError(f"{where}.frame: 'boat' or 'rover', got {v['frame']!r}")
-        params = Params({"FRAME_CLASS": 2 if v.get("frame", "boat") == "boat" else 1,
-                         "SIM_GPS_DELAY": float(d.get("gps_delay_s", 0.0))})
-        veh = RoverVehicle(sysid=v["sysid"], home=tuple(home),
-                           start=StartPose(float(v.get("north_m", 0.0)), float(v.get("east_m", 0.0)),
-                                           math.radians(float(v.get("yaw_deg", 0.0)))),
-                           params=params, rng=np.random.default_rng(v["sysid"]))
-        eps.append(Endpoint(veh, veh.sysid, v["port"], "127.0.0.1", outs, key))
-    if "target" in d:
-        t = d["target"]
-        _check_keys(t, _TARGET_KEYS, "target")
-        model = CircleTarget(center_ned_m=(float(t.get("center_north_m", 0.0)), float(t.get("center_east_m", 0.0))),
-                             radius_m=float(t.get("radius_m", 60.0)), speed_ms=float(t.get("speed_ms", 0.5)))
-        tb = TargetBroadcaster(int(t.get("sysid", 100)), tuple(home), model, period_s=float(t.get("period_s", 1.0)),
-                               pos_noise_m=float(t.get("noise_m", 0.0)))
-        eps.append(Endpoint(tb, tb.sysid, int(t.get("port", 0)), "127.0.0.1", outs, key))
-    if not eps:
-        raise ConfigError(f"{path}: no [[vehicles]] and no [target]")
-    return eps, float(d.get("speedup", 1.0))
-
-
 def build_endpoints(args) -> list[Endpoint]:
     if not 1 <= args.count <= 200:
         raise ConfigError(f"--count: must be 1..200, got {args.count}")
@@ -192,11 +127,11 @@ def build_endpoints(args) -> list[Endpoint]:
 def main(argv=None) -> int:
     lifeline.hold()                          # a launcher's child dies with it
     args = build_parser().parse_args(argv)
+    if args.config:
+        print(f"mpf-sitl: error: --config: {CONFIG_GONE}", file=sys.stderr)
+        return 2
     try:
-        if args.config:
-            endpoints, speedup = endpoints_from_toml(args.config)
-        else:
-            endpoints, speedup = build_endpoints(args), args.speedup
+        endpoints, speedup = build_endpoints(args), args.speedup
         if args.lockstep:
             from .lockstep import LockstepServer
             server = LockstepServer(endpoints, dt_s=args.tick, speedup=speedup, say=lambda s: print(s, flush=True))

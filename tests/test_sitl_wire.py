@@ -256,18 +256,38 @@ def test_cli_rejects_bad_arguments(argv, message, capsys):
     assert exc.value.code == 2 and message in capsys.readouterr().err
 
 
-def test_toml_config_builds_the_fleet(tmp_path):
+def test_toml_config_builds_the_fleet(tmp_path, capsys):
+    """One schema: a SITL from a file is the fleet file's, as `mpf-fleet sitl FLEET.toml` builds it
+    (start poses, frames, the target's model and fixes, the file's speed-up); `mpf-sitl --config` is refused
+    and names that replacement."""
+    import subprocess
+    import sys
+
+    from fleet.loopback import sitl_endpoints
+    from fleet.scenario import load_scenario
     from mpf_outer.errors import ConfigError
-    from sitl.cli import endpoints_from_toml
-    f = tmp_path / "sitl.toml"
-    f.write_text('home = [41.185, -8.705, 0.0]\nspeedup = 4.0\n'
-                 '[[vehicles]]\nsysid = 3\nport = 0\nnorth_m = 10.0\neast_m = -5.0\nyaw_deg = 90.0\nframe = "rover"\n'
-                 '[target]\nsysid = 100\nport = 0\nnoise_m = 1.0\n')
-    eps, speedup = endpoints_from_toml(str(f))
-    assert speedup == 4.0 and [e.sysid for e in eps] == [3, 100]
+    from sitl.cli import main
+    f = tmp_path / "fleet.toml"
+    f.write_text('speedup = 4.0\n[origin]\nlat_deg = 41.185\nlon_deg = -8.705\n'
+                 '[target]\ntype = "circle"\nsysid = 100\n[target_fixes]\npos_noise_m = 1.0\n'
+                 '[[vehicles]]\nid = 3\nstart = { north_m = 10.0, east_m = -5.0, yaw_deg = 90.0 }\nframe = "rover"\n'
+                 'path = { type = "circle", radius_m = 25.0 }\n')
+    scn = load_scenario(str(f))
+    eps = sitl_endpoints(scn)
+    assert scn.speedup == 4.0 and [e.sysid for e in eps] == [3, 100]
     v = eps[0].entity
     assert tuple(v.state.pos_ned_m) == (10.0, -5.0) and v.state.yaw_rad == pytest.approx(np.pi / 2)
     assert not v.is_boat and eps[1].entity.pos_noise_m == 1.0
-    f.write_text('[[vehicles]]\nsysid = 1\nport = 0\nnorht_m = 3\n')
-    with pytest.raises(ConfigError, match=r"vehicles\[0\]\.norht_m: unknown key"):
-        endpoints_from_toml(str(f))
+    r = subprocess.run([sys.executable, "-m", "fleet.cli", "sitl", str(f), "--port", "0", "--duration", "2"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "vehicle sysid   3 on udp 127.0.0.1:" in r.stdout and "target  sysid 100" in r.stdout
+    assert "wall clock at 4x, 2.0 s simulated" in r.stdout                 # the file's speed-up
+    f.write_text('[[vehicles]]\nid = 1\npath = { type = "circle", radius_m = 25.0 }\nstart = { norht_m = 3 }\n')
+    with pytest.raises(ConfigError, match=r"vehicles\[0\]\.start\.norht_m: unknown key"):
+        load_scenario(str(f))
+    f.write_text('[[vehicles]]\nid = 1\npath = { type = "circle", radius_m = 25.0 }\nframe = "yacht"\n')
+    with pytest.raises(ConfigError, match=r"vehicles\[0\]\.frame: 'boat' or 'rover'"):
+        load_scenario(str(f))
+    assert main(["--config", str(f)]) == 2
+    assert "--config: a SITL from a file is `mpf-fleet sitl FLEET.toml`" in capsys.readouterr().err
