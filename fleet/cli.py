@@ -205,6 +205,9 @@ def cmd_run(args) -> int:
     duration = args.duration or scn.duration_s
     external = [v.id for v in scn.vehicles if v.connection != "sitl"]
     if args.print_commands or external:
+        from .nodes import node_for
+        for v in scn.vehicles:               # what each node will build, built before one is started
+            node_for(scn, v.id)
         cmds = [f"mpf-outer run --fleet {args.fleet} --vehicle {v.id}" for v in scn.vehicles]
         if args.print_commands:
             print("\n".join(cmds))

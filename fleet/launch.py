@@ -246,6 +246,23 @@ def _start_processes(fl: Fleet, scn: Scenario, fleet_file: Path, base: int, hub:
     return node_args, relays
 
 
+def build_as_the_processes_will(fleet_file: Path, events=()) -> None:
+    """What the SITL and every node will build from ``fleet_file`` (and the SITL from ``events``), built
+    here first: a file a MAVLink run cannot take (no ``[origin]``, an ``external`` target, ``dim = 3``) or
+    a bad event fails before any process is started, not inside one."""
+    from sitl.events import EventSchedule, parse_event
+
+    from .loopback import sitl_endpoints
+    from .nodes import node_for
+    from .scenario import load_scenario
+
+    scn = load_scenario(str(fleet_file))
+    eps = sitl_endpoints(scn)
+    EventSchedule([parse_event(e) for e in events], {ep.sysid: ep.entity for ep in eps})
+    for v in scn.vehicles:
+        node_for(scn, v.id)
+
+
 def _faults_json(f) -> dict:
     d = dict(vars(f))
     d["blackouts"] = [list(w) for w in f.blackouts]
@@ -323,6 +340,7 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
     base, hub = free_udp_block(n + 1), free_udp_block(1)
     fleet_file = out / "fleet.toml"
     fleet_file.write_text(tomli_w.dumps(resolved_fleet(scn, base, hub, duration_s)))
+    build_as_the_processes_will(fleet_file, events)
     fl = Fleet(out)
     relays: list = []
     t_wall0 = time.monotonic()
@@ -367,4 +385,4 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
     return record
 
 
-__all__ = ["run_loopback", "resolved_fleet", "free_udp_block", "Fleet"]
+__all__ = ["run_loopback", "resolved_fleet", "free_udp_block", "Fleet", "build_as_the_processes_will"]

@@ -35,7 +35,7 @@ import tomli_w
 
 from mpf_outer.errors import MpfError
 
-from .launch import Fleet, fleet_with_links
+from .launch import Fleet, build_as_the_processes_will, fleet_with_links
 from .scenario import Scenario
 
 VEHICLE_PORT, HUB_PORT = 5760, 14600
@@ -138,6 +138,7 @@ def run_netns(scn: Scenario, out_dir, *, speedup: float = 8.0, duration_s: float
     topo = Topology(ids)
     fleet_file = out / "fleet.toml"
     fleet_file.write_text(tomli_w.dumps(netns_fleet(scn, topo, duration_s)))
+    build_as_the_processes_will(fleet_file)       # a bad value fails here, before a namespace or process
     record = {"scenario": scn.name, "speedup": speedup, "duration_s": duration_s, "subnet": f"{topo.subnet}.0/24",
               "vehicles": ids, "problems": [], "healthy": False}
     fl = Fleet(out)
