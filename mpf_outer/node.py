@@ -112,6 +112,9 @@ class NodeConfig:
             raise ConfigError("node: vehicle, target and neighbour system ids must all differ")
         if self.profile != "auto":
             profile_named(self.profile)
+        for name in ("auto_engage", "latency_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"node.{name}: true or false, got {getattr(self, name)!r}")
         if self.target_lost_action not in ("hold", "loiter"):
             raise ConfigError(f"node.target_lost_action: 'hold' or 'loiter', got {self.target_lost_action!r}")
         positive = ("control_rate_hz", "neighbour_period_s", "telemetry_timeout_s", "command_retry_s",
