@@ -107,42 +107,113 @@ class _Link:
         return t_send + c.delay_s + jitter
 
 
-def simulate(sc: Scenario, progress=None) -> SimResult:
-    """Run ``sc`` to its end; ``progress(t_s, duration_s)`` is called now and then."""
-    wall0 = time.perf_counter()
-    N = len(sc.vehicles)
-    dim = sc.dim
-    ids = [v.id for v in sc.vehicles]
-    dt_c = 1.0 / sc.control_rate_hz
-    sub = max(1, int(round(sc.physics_rate_hz / sc.control_rate_hz)))
-    dt_p = dt_c / sub
-    steps = int(round(sc.duration_s * sc.control_rate_hz))
+class _Messages:
+    """Messages in flight, handed out in order of arrival (ties in the order they were sent)."""
 
-    seq = np.random.SeedSequence(sc.seed)
-    s_fix, s_links = seq.spawn(2)
-    rng_fix = np.random.default_rng(s_fix)
-    link_seeds = iter(s_links.spawn(N + 2 * len(sc.communication.edges)))
-    fix_links = [_Link(sc.fixes, np.random.default_rng(next(link_seeds))) for _ in range(N)]
-    neighbours = {i: [] for i in range(N)}
-    nb_links = {}
-    for i, j in sc.communication.edges:
-        neighbours[i].append(j)
-        neighbours[j].append(i)
-        nb_links[(i, j)] = _Link(sc.communication.link, np.random.default_rng(next(link_seeds)))
-        nb_links[(j, i)] = _Link(sc.communication.link, np.random.default_rng(next(link_seeds)))
+    def __init__(self):
+        self._heap: list = []  # (arrival_t, seq, kind, recipient, payload)
+        self._seq = 0
 
-    states = [vm.VehicleState.start(dim, np.array(v.start_pos_ned_m), v.start_yaw_rad) for v in sc.vehicles]
-    ctrls = [CmpfController(v.controller, v.path, gamma0=v.gamma0_m, vehicle_id=v.id) for v in sc.vehicles]
-    ests = [TargetEstimator(sc.estimator) for _ in range(N)]
-    eps = [np.array(v.controller.epsilon_m) for v in sc.vehicles]
-    if sc.target is None:
-        raise ConfigError("target.type: 'external' has no model; the simulation needs circle, straight or stationary")
-    tgt = sc.target.initial()
-    rate_dist = None
-    if sc.rate_disturbance_rads != 0.0:
-        rate_dist = sc.rate_disturbance_rads if dim == 2 else np.array([0.0, 0.0, sc.rate_disturbance_rads])
+    def send(self, arrival_t: float, kind: str, recipient: int, payload) -> None:
+        heapq.heappush(self._heap, (arrival_t, self._seq, kind, recipient, payload))
+        self._seq += 1
 
-    tr = Trace(
+    def arrived(self, t: float):
+        """Yield ``(kind, recipient, payload)`` of each message that has arrived by ``t``."""
+        heap = self._heap
+        while heap and heap[0][0] <= t + 1e-9:
+            _, _, kind, i, payload = heapq.heappop(heap)
+            yield kind, i, payload
+
+
+class _Network:
+    """Every message stream of a run: target fixes to each vehicle and path variables to each
+    neighbour, with their schedules, their links' loss and delay, and the messages in flight.
+
+    The random streams are split from ``SeedSequence(sc.seed)`` in a fixed order: the fixes'
+    noise, then one per fix link, then two per edge (one each way)."""
+
+    def __init__(self, sc: Scenario):
+        N = len(sc.vehicles)
+        seq = np.random.SeedSequence(sc.seed)
+        s_fix, s_links = seq.spawn(2)
+        self.rng_fix = np.random.default_rng(s_fix)
+        link_seeds = iter(s_links.spawn(N + 2 * len(sc.communication.edges)))
+        self.fix_links = [_Link(sc.fixes, np.random.default_rng(next(link_seeds))) for _ in range(N)]
+        self.neighbours = {i: [] for i in range(N)}
+        self.nb_links = {}
+        for i, j in sc.communication.edges:
+            self.neighbours[i].append(j)
+            self.neighbours[j].append(i)
+            self.nb_links[(i, j)] = _Link(sc.communication.link, np.random.default_rng(next(link_seeds)))
+            self.nb_links[(j, i)] = _Link(sc.communication.link, np.random.default_rng(next(link_seeds)))
+        self.fixes = sc.fixes
+        self.heading_sigma_rad = math.radians(sc.fixes.heading_noise_deg)
+        self.next_fix = 0.0
+        self.nb_period = sc.communication.link.period_s
+        self.next_nb = [i * self.nb_period / N for i in range(N)]  # senders staggered over the period
+        self.queue = _Messages()
+
+    def send_fixes(self, t: float, tgt) -> None:
+        """The target fixes due by ``t``: one noisy sample of the true target, sent to every vehicle."""
+        while self.next_fix <= t + 1e-9:
+            noise = self.rng_fix.normal(size=3)
+            pos = tgt.pos_ned_m + self.fixes.pos_noise_m * noise[:2]
+            yaw = tgt.yaw_rad + self.heading_sigma_rad * noise[2]
+            for i, link in enumerate(self.fix_links):
+                arr = link.arrival(t)
+                if arr is not None:
+                    self.queue.send(arr, "fix", i, (t, pos, yaw))
+            self.next_fix += self.fixes.period_s
+
+    def deliver(self, t: float, fleet: "_Fleet", ids: list) -> None:
+        """Hand what has arrived by ``t`` to its recipient's estimator or controller."""
+        for kind, i, payload in self.queue.arrived(t):
+            if kind == "fix":
+                fleet.ests[i].update(payload[0], payload[1], payload[2])
+            else:
+                j, gamma_j, rate_j, t_j = payload
+                fleet.ctrls[i].receive_neighbour(ids[j], gamma_j, rate_j, t_j)
+
+    def send_gammas(self, t: float, fleet: "_Fleet", sps: list) -> None:
+        """Each vehicle whose turn it is sends ``(gamma, gamma_dot, t)`` to its neighbours."""
+        for i in range(len(self.next_nb)):
+            if self.next_nb[i] <= t + 1e-9:
+                self.next_nb[i] += self.nb_period
+                for j in self.neighbours[i]:
+                    arr = self.nb_links[(i, j)].arrival(t)
+                    if arr is not None:
+                        self.queue.send(arr, "gamma", j, (i, fleet.ctrls[i].gamma, sps[i].gamma_dot, t))
+
+    def lost(self) -> dict:
+        return {
+            "target_fixes_lost": sum(l.lost for l in self.fix_links),
+            "neighbour_messages_lost": sum(l.lost for l in self.nb_links.values()),
+        }
+
+
+@dataclass
+class _Fleet:
+    """Per-vehicle parts of a run, indexed like ``sc.vehicles``."""
+
+    states: list   # truth, vm.VehicleState
+    ctrls: list    # CmpfController
+    ests: list     # TargetEstimator, each vehicle its own
+    eps: list      # epsilon_m as arrays, for the true MPF error
+
+    @classmethod
+    def start(cls, sc: Scenario) -> "_Fleet":
+        return cls(
+            states=[vm.VehicleState.start(sc.dim, np.array(v.start_pos_ned_m), v.start_yaw_rad)
+                    for v in sc.vehicles],
+            ctrls=[CmpfController(v.controller, v.path, gamma0=v.gamma0_m, vehicle_id=v.id) for v in sc.vehicles],
+            ests=[TargetEstimator(sc.estimator) for _ in sc.vehicles],
+            eps=[np.array(v.controller.epsilon_m) for v in sc.vehicles],
+        )
+
+
+def _empty_trace(steps: int, N: int, dim: int, dt_c: float) -> Trace:
+    return Trace(
         t=np.arange(steps) * dt_c,
         target_pos_ned_m=np.zeros((steps, 2)), target_yaw_rad=np.zeros(steps),
         pos_ned_m=np.zeros((steps, N, dim)), yaw_rad=np.zeros((steps, N)),
@@ -154,100 +225,116 @@ def simulate(sc: Scenario, progress=None) -> SimResult:
         target_vel_err_ms=np.full((steps, N), np.nan), target_vel_est_ned_ms=np.full((steps, N, 2), np.nan),
         target_vel_true_ned_ms=np.zeros((steps, 2)),
     )
-    res = SimResult(sc, tr, ids)
-    queue: list = []  # (arrival_t, seq, kind, recipient, payload)
-    qseq = 0
-    fix_period = sc.fixes.period_s
-    next_fix = 0.0
-    nb_period = sc.communication.link.period_s
-    next_nb = [i * nb_period / N for i in range(N)]
-    heading_sigma = math.radians(sc.fixes.heading_noise_deg)
+
+
+def _count_setpoint(res: SimResult, sp, limits) -> None:
+    res.setpoints += 1
+    finite = math.isfinite(sp.speed_ms) and all(math.isfinite(r) for r in sp.rates_rads)
+    if not finite:
+        res.setpoints_nan += 1
+    elif not _within_limits(sp, limits):
+        res.setpoints_out_of_limits += 1
+
+
+def _record_vehicle(tr: Trace, k: int, i: int, st, gamma_m: float, sp, mpf_error_m: float) -> None:
+    tr.mpf_error_m[k, i] = mpf_error_m
+    tr.pos_ned_m[k, i] = st.pos_ned_m
+    tr.yaw_rad[k, i] = st.yaw_rad
+    tr.gamma_m[k, i] = gamma_m
+    tr.speed_cmd_ms[k, i] = sp.speed_ms
+    tr.yaw_rate_cmd_rads[k, i] = sp.yaw_rate_rads
+    tr.saturated[k, i] = sp.saturated
+    tr.turning[k, i] = sp.mode == "turning"
+    tr.v_r[k, i], tr.g_e[k, i], tr.g_w[k, i] = sp.v_r, sp.g_e, sp.g_w
+    if sp.d_v_hat_ned_ms:
+        tr.d_v_hat_ned_ms[k, i] = sp.d_v_hat_ned_ms
+        tr.d_w_hat_rads[k, i] = sp.d_w_hat_rads[-1]
+
+
+def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult) -> list:
+    """Every controller at control instant ``k`` (time ``t``) on its own target estimate; the
+    setpoints, counted and recorded with the MPF error against the true target."""
+    dim = sc.dim
+    tr = res.trace
+    R_t_true = rotation(tgt.yaw_rad, dim)
+    p_t_true = tgt.pos_ned_m if dim == 2 else np.array([tgt.pos_ned_m[0], tgt.pos_ned_m[1], 0.0])
+    tr.target_pos_ned_m[k] = tgt.pos_ned_m
+    tr.target_yaw_rad[k] = tgt.yaw_rad
+    tr.target_vel_true_ned_ms[k] = tgt.vel_ned_ms
+    sps = []
+    for i, (vehicle, st, ctrl) in enumerate(zip(sc.vehicles, fleet.states, fleet.ctrls)):
+        est = fleet.ests[i].estimate(t)
+        target_in = None
+        if est is not None:
+            target_in = TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
+            tr.target_vel_est_ned_ms[k, i] = est.vel_ned_ms
+            tr.target_vel_err_ms[k, i] = math.hypot(*(est.vel_ned_ms - tgt.vel_ned_ms))
+        sp = ctrl.step(t, st.pos_ned_m, st.R, target_in)
+        sps.append(sp)
+        _count_setpoint(res, sp, vehicle.controller.limits)
+        p_path = vehicle.path.position(ctrl.gamma)
+        e_true = law.mpf_error(st.pos_ned_m, st.R, fleet.eps[i], law.desired_position(p_t_true, R_t_true, p_path))
+        _record_vehicle(tr, k, i, st, ctrl.gamma, sp, math.sqrt(float(e_true @ e_true)))
+    return sps
+
+
+def _physics(sc: Scenario, fleet: _Fleet, tgt, sps: list, t: float, sub: int, dt_p: float, rate_dist):
+    """Vehicles and target over one control period, ``sub`` steps of ``dt_p``, commands held;
+    returns the target's new state (the vehicles' are replaced in ``fleet.states``)."""
+    states = fleet.states
+    for s in range(sub):
+        tp = t + s * dt_p
+        for i in range(len(states)):
+            st = states[i]
+            cur = sc.current.velocity_ned(tp, st.pos_ned_m)
+            states[i] = vm.step(st, sc.vehicles[i].model, sps[i].speed_ms, sps[i].rates_rads, dt_p,
+                                current_ned_ms=cur, rate_disturbance_rads=rate_dist)
+        tgt = sc.target.step(tgt, dt_p)
+    return tgt
+
+
+def _rate_disturbance(sc: Scenario):
+    """The scenario's yaw-rate disturbance in the model's form: None, a float (2D) or (p, q, r) (3D)."""
+    if sc.rate_disturbance_rads == 0.0:
+        return None
+    return sc.rate_disturbance_rads if sc.dim == 2 else np.array([0.0, 0.0, sc.rate_disturbance_rads])
+
+
+def simulate(sc: Scenario, progress=None) -> SimResult:
+    """Run ``sc`` to its end; ``progress(t_s, duration_s)`` is called now and then.
+
+    Each control instant: target fixes leave the target, what has arrived is delivered, the
+    controllers run, neighbour messages leave, and the physics runs to the next instant."""
+    wall0 = time.perf_counter()
+    dt_c = 1.0 / sc.control_rate_hz
+    sub = max(1, int(round(sc.physics_rate_hz / sc.control_rate_hz)))
+    dt_p = dt_c / sub
+    steps = int(round(sc.duration_s * sc.control_rate_hz))
+
+    net = _Network(sc)
+    fleet = _Fleet.start(sc)
+    if sc.target is None:
+        raise ConfigError("target.type: 'external' has no model; the simulation needs circle, straight or stationary")
+    tgt = sc.target.initial()
+    rate_dist = _rate_disturbance(sc)
+    ids = [v.id for v in sc.vehicles]
+    res = SimResult(sc, _empty_trace(steps, len(sc.vehicles), sc.dim, dt_c), ids)
     progress_every = max(1, steps // 50)
 
     for k in range(steps):
         t = k * dt_c
-        # -- target fixes leave the target ------------------------------------
-        while next_fix <= t + 1e-9:
-            noise = rng_fix.normal(size=3)
-            pos = tgt.pos_ned_m + sc.fixes.pos_noise_m * noise[:2]
-            yaw = tgt.yaw_rad + heading_sigma * noise[2]
-            for i in range(N):
-                arr = fix_links[i].arrival(t)
-                if arr is not None:
-                    heapq.heappush(queue, (arr, qseq, "fix", i, (t, pos, yaw)))
-                    qseq += 1
-            next_fix += fix_period
-        # -- deliver what has arrived --------------------------------------------
-        while queue and queue[0][0] <= t + 1e-9:
-            _, _, kind, i, payload = heapq.heappop(queue)
-            if kind == "fix":
-                ests[i].update(payload[0], payload[1], payload[2])
-            else:
-                j, gamma_j, rate_j, t_j = payload
-                ctrls[i].receive_neighbour(ids[j], gamma_j, rate_j, t_j)
-        # -- control ------------------------------------------------------------
-        R_t_true = rotation(tgt.yaw_rad, dim)
-        p_t_true = tgt.pos_ned_m if dim == 2 else np.array([tgt.pos_ned_m[0], tgt.pos_ned_m[1], 0.0])
-        tr.target_pos_ned_m[k] = tgt.pos_ned_m
-        tr.target_yaw_rad[k] = tgt.yaw_rad
-        tr.target_vel_true_ned_ms[k] = tgt.vel_ned_ms
-        sps = []
-        for i in range(N):
-            st = states[i]
-            est = ests[i].estimate(t)
-            target_in = None
-            if est is not None:
-                target_in = TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
-                tr.target_vel_est_ned_ms[k, i] = est.vel_ned_ms
-                tr.target_vel_err_ms[k, i] = math.hypot(*(est.vel_ned_ms - tgt.vel_ned_ms))
-            sp = ctrls[i].step(t, st.pos_ned_m, st.R, target_in)
-            sps.append(sp)
-            res.setpoints += 1
-            finite = math.isfinite(sp.speed_ms) and all(math.isfinite(r) for r in sp.rates_rads)
-            if not finite:
-                res.setpoints_nan += 1
-            elif not _within_limits(sp, sc.vehicles[i].controller.limits):
-                res.setpoints_out_of_limits += 1
-            p_path = sc.vehicles[i].path.position(ctrls[i].gamma)
-            e_true = law.mpf_error(st.pos_ned_m, st.R, eps[i], law.desired_position(p_t_true, R_t_true, p_path))
-            tr.mpf_error_m[k, i] = math.sqrt(float(e_true @ e_true))
-            tr.pos_ned_m[k, i] = st.pos_ned_m
-            tr.yaw_rad[k, i] = st.yaw_rad
-            tr.gamma_m[k, i] = ctrls[i].gamma
-            tr.speed_cmd_ms[k, i] = sp.speed_ms
-            tr.yaw_rate_cmd_rads[k, i] = sp.yaw_rate_rads
-            tr.saturated[k, i] = sp.saturated
-            tr.turning[k, i] = sp.mode == "turning"
-            tr.v_r[k, i], tr.g_e[k, i], tr.g_w[k, i] = sp.v_r, sp.g_e, sp.g_w
-            if sp.d_v_hat_ned_ms:
-                tr.d_v_hat_ned_ms[k, i] = sp.d_v_hat_ned_ms
-                tr.d_w_hat_rads[k, i] = sp.d_w_hat_rads[-1]
-        # -- neighbour messages leave ----------------------------------------------
-        for i in range(N):
-            if next_nb[i] <= t + 1e-9:
-                next_nb[i] += nb_period
-                for j in neighbours[i]:
-                    arr = nb_links[(i, j)].arrival(t)
-                    if arr is not None:
-                        heapq.heappush(queue, (arr, qseq, "gamma", j, (i, ctrls[i].gamma, sps[i].gamma_dot, t)))
-                        qseq += 1
-        # -- physics until the next control instant ------------------------------
-        for s in range(sub):
-            tp = t + s * dt_p
-            for i in range(N):
-                st = states[i]
-                cur = sc.current.velocity_ned(tp, st.pos_ned_m)
-                states[i] = vm.step(st, sc.vehicles[i].model, sps[i].speed_ms, sps[i].rates_rads, dt_p,
-                                    current_ned_ms=cur, rate_disturbance_rads=rate_dist)
-            tgt = sc.target.step(tgt, dt_p)
+        net.send_fixes(t, tgt)
+        net.deliver(t, fleet, ids)
+        sps = _control(sc, fleet, tgt, k, t, res)
+        net.send_gammas(t, fleet, sps)
+        tgt = _physics(sc, fleet, tgt, sps, t, sub, dt_p, rate_dist)
         if progress is not None and k % progress_every == 0:
             progress(t, sc.duration_s)
 
     res.counters = {
-        "target_fixes_lost": sum(l.lost for l in fix_links),
-        "neighbour_messages_lost": sum(l.lost for l in nb_links.values()),
-        "estimator": [dict(vars(e.stats)) if hasattr(e, "stats") else {} for e in ests],
-        "controller_invalid_inputs": [c.invalid_inputs for c in ctrls],
+        **net.lost(),
+        "estimator": [dict(vars(e.stats)) if hasattr(e, "stats") else {} for e in fleet.ests],
+        "controller_invalid_inputs": [c.invalid_inputs for c in fleet.ctrls],
     }
     res.wall_s = time.perf_counter() - wall0
     return res
