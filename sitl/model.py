@@ -294,69 +294,109 @@ def step(
     dim = cfg.dim
     if len(state.pos_ned_m) != dim:
         raise ValueError(f"step: state has dim {len(state.pos_ned_m)}, config has dim {dim}")
+    v_cmd = _speed_command(cmd_speed_ms, cfg)
+    if dim == 2:
+        return _step2(state, cfg, v_cmd, cmd_rates_rads, current_ned_ms, rate_disturbance_rads, n, h)
+    return _step3(state, cfg, v_cmd, cmd_rates_rads, current_ned_ms, rate_disturbance_rads, n, h)
 
+
+def _speed_command(cmd_speed_ms, cfg: VehicleConfig) -> float:
+    """The forward-speed command as the inner loop takes it: non-finite -> 0, then saturated."""
     v_cmd = float(cmd_speed_ms)
     if not math.isfinite(v_cmd):
         v_cmd = 0.0
     v_lo = cfg.speed_min_ms
     v_hi = cfg.speed_max_ms
-    v_cmd = v_lo if v_cmd < v_lo else v_hi if v_cmd > v_hi else v_cmd
-    w_max = cfg.rate_max_rads
+    return v_lo if v_cmd < v_lo else v_hi if v_cmd > v_hi else v_cmd
+
+
+def _inner_loop_gains(cfg: VehicleConfig, h: float) -> tuple[float, float, float, float]:
+    """``(a_v, a_w, dv_max, dw_max)`` over a sub-step ``h``: the exact lag factors
+    ``1 - exp(-h / tau)`` of speed and rates (1 for ``tau = 0``) and the largest
+    change of each (its acceleration limit times ``h``)."""
     tau = cfg.speed_tau_s
-    a_v = 1.0 - math.exp(-h / tau) if tau > 0.0 else 1.0  # exact lag factor over h
+    a_v = 1.0 - math.exp(-h / tau) if tau > 0.0 else 1.0
     tau = cfg.rate_tau_s
     a_w = 1.0 - math.exp(-h / tau) if tau > 0.0 else 1.0
-    dv_max = cfg.accel_max_mss * h
-    dw_max = cfg.ang_accel_max_radss * h
+    return a_v, a_w, cfg.accel_max_mss * h, cfg.ang_accel_max_radss * h
+
+
+def _yaw_rate_command(cmd_rates_rads, w_max: float) -> float:
+    """The 2D yaw-rate command (a float or a length-1 array): non-finite -> 0, then saturated."""
+    if isinstance(cmd_rates_rads, float):  # fast path (also numpy float64)
+        w_cmd = cmd_rates_rads
+    else:
+        w_cmd = _floats(cmd_rates_rads, 1, "step: cmd_rates_rads")[0]
+    if not math.isfinite(w_cmd):
+        w_cmd = 0.0
+    return -w_max if w_cmd < -w_max else w_max if w_cmd > w_max else w_cmd
+
+
+def _current2(current_ned_ms) -> tuple[float, float]:
+    """The 2D current (north, east) as floats, non-finite entries zeroed (None -> zeros)."""
+    if current_ned_ms is None:
+        return 0.0, 0.0
+    if type(current_ned_ms) is np.ndarray and current_ned_ms.shape == (2,):  # fast path
+        cn = current_ned_ms.item(0)
+        ce = current_ned_ms.item(1)
+        if math.isfinite(cn) and math.isfinite(ce):
+            return cn, ce
+    return _floats(current_ned_ms, 2, "step: current_ned_ms")
+
+
+def _step2(state: VehicleState, cfg: VehicleConfig, v_cmd: float, cmd_rates_rads, current_ned_ms,
+           rate_disturbance_rads, n: int, h: float) -> VehicleState:
+    """The planar step: ``n`` sub-steps of ``h``, each the inner loop on speed and yaw rate, then
+    the exact arc (:func:`arc2`) at their means plus the yaw-rate disturbance, then the current."""
+    w_max = cfg.rate_max_rads
+    w_cmd = _yaw_rate_command(cmd_rates_rads, w_max)
+    cn, ce = _current2(current_ned_ms)
+    dw = 0.0 if rate_disturbance_rads is None else _floats(rate_disturbance_rads, 1, "step: rate_disturbance_rads")[0]
+    a_v, a_w, dv_max, dw_max = _inner_loop_gains(cfg, h)
+    v_lo = cfg.speed_min_ms
+    v_hi = cfg.speed_max_ms
+
+    pos = state.pos_ned_m
+    R = state.R
+    x = pos.item(0)
+    y = pos.item(1)
+    yaw = math.atan2(R.item(2), R.item(0))
     v = state.speed_ms
+    w = state.rates_rads.item(0)
+    for _ in range(n):
+        v1 = _lag(v, v_cmd, a_v, dv_max, v_lo, v_hi)
+        w1 = _lag(w, w_cmd, a_w, dw_max, -w_max, w_max)
+        x, y, yaw = arc2(x, y, yaw, 0.5 * (v + v1), 0.5 * (w + w1) + dw, h)
+        x += cn * h
+        y += ce * h
+        v = v1
+        w = w1
+    c = math.cos(yaw)
+    s = math.sin(yaw)
+    # one read-only buffer, three views: half the cost of three arrays
+    buf = np.array((x, y, c, -s, s, c, w))
+    buf.setflags(write=False)
+    return VehicleState(buf[:2], buf[2:6].reshape(2, 2), v, buf[6:])
 
-    if dim == 2:
-        if isinstance(cmd_rates_rads, float):  # fast path (also numpy float64)
-            w_cmd = cmd_rates_rads
-        else:
-            w_cmd = _floats(cmd_rates_rads, 1, "step: cmd_rates_rads")[0]
-        if not math.isfinite(w_cmd):
-            w_cmd = 0.0
-        w_cmd = -w_max if w_cmd < -w_max else w_max if w_cmd > w_max else w_cmd
-        if current_ned_ms is None:
-            cn = ce = 0.0
-        elif type(current_ned_ms) is np.ndarray and current_ned_ms.shape == (2,):  # fast path
-            cn = current_ned_ms.item(0)
-            ce = current_ned_ms.item(1)
-            if not (math.isfinite(cn) and math.isfinite(ce)):
-                cn, ce = _floats(current_ned_ms, 2, "step: current_ned_ms")
-        else:
-            cn, ce = _floats(current_ned_ms, 2, "step: current_ned_ms")
-        dw = 0.0 if rate_disturbance_rads is None else _floats(rate_disturbance_rads, 1, "step: rate_disturbance_rads")[0]
 
-        pos = state.pos_ned_m
-        R = state.R
-        x = pos.item(0)
-        y = pos.item(1)
-        yaw = math.atan2(R.item(2), R.item(0))
-        w = state.rates_rads.item(0)
-        for _ in range(n):
-            v1 = _lag(v, v_cmd, a_v, dv_max, v_lo, v_hi)
-            w1 = _lag(w, w_cmd, a_w, dw_max, -w_max, w_max)
-            x, y, yaw = arc2(x, y, yaw, 0.5 * (v + v1), 0.5 * (w + w1) + dw, h)
-            x += cn * h
-            y += ce * h
-            v = v1
-            w = w1
-        c = math.cos(yaw)
-        s = math.sin(yaw)
-        # one read-only buffer, three views: half the cost of three arrays
-        buf = np.array((x, y, c, -s, s, c, w))
-        buf.setflags(write=False)
-        return VehicleState(buf[:2], buf[2:6].reshape(2, 2), v, buf[6:])
-
-    # ---- 3D: everything in Python floats; R as a row-major 9-tuple
+def _step3(state: VehicleState, cfg: VehicleConfig, v_cmd: float, cmd_rates_rads, current_ned_ms,
+           rate_disturbance_rads, n: int, h: float) -> VehicleState:
+    """The 3D step: ``n`` sub-steps of ``h``, each the inner loop on speed and body rates, then
+    ``R`` advanced by ``exp(S(omega h))`` in two halves at the mean rates plus the disturbance and
+    the position by the midpoint rule; ``R`` re-orthonormalised at the end. Everything in Python
+    floats, ``R`` as a row-major 9-tuple."""
+    w_max = cfg.rate_max_rads
     wc = _floats(cmd_rates_rads, 3, "step: cmd_rates_rads")
     wc = tuple(-w_max if u < -w_max else w_max if u > w_max else u for u in wc)
     cn, ce, cd = _floats(current_ned_ms, 3, "step: current_ned_ms")
     dp, dq, dr = _floats(rate_disturbance_rads, 3, "step: rate_disturbance_rads")
+    a_v, a_w, dv_max, dw_max = _inner_loop_gains(cfg, h)
+    v_lo = cfg.speed_min_ms
+    v_hi = cfg.speed_max_ms
+
     x, y, z = state.pos_ned_m.tolist()
     R9 = tuple(state.R.reshape(-1).tolist())
+    v = state.speed_ms
     wp, wq, wr = state.rates_rads.tolist()
     for _ in range(n):
         v1 = _lag(v, v_cmd, a_v, dv_max, v_lo, v_hi)
