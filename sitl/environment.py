@@ -327,7 +327,106 @@ def _velocity(spec: Mapping[str, Any], where: str, *, required: bool = True) -> 
     return (speed * math.cos(direction), speed * math.sin(direction))
 
 
-_KINDS = ("none", "constant", "slowly_varying", "shear", "vortex", "sum")
+def _no_current(spec: Mapping[str, Any], where: str) -> NoCurrent:
+    cfg_keys(spec, {"type"}, where)
+    return NoCurrent()
+
+
+def _constant_current(spec: Mapping[str, Any], where: str) -> ConstantCurrent:
+    cfg_keys(spec, {"type", "vel_ned_ms", "speed_ms", "direction_deg"}, where)
+    return ConstantCurrent(_velocity(spec, where))
+
+
+def _slowly_varying_current(spec: Mapping[str, Any], where: str) -> SlowlyVaryingCurrent:
+    """The mean as either velocity form; the phase from ``phase_deg`` or drawn from ``seed``."""
+    cfg_keys(spec, {"type", "vel_ned_ms", "speed_ms", "direction_deg", "amplitude_ms",
+                    "period_s", "phase_deg", "seed"}, where)
+    if "phase_deg" in spec and "seed" in spec:
+        raise ConfigError(f"{where}: give either phase_deg or seed, not both")
+    if "seed" in spec:
+        seed = spec["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"{where}.seed: must be an integer >= 0, got {seed!r}")
+        phase = float(np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi))
+    else:
+        phase = math.radians(cfg_number(spec, "phase_deg", where, 0.0))
+    return SlowlyVaryingCurrent(
+        _velocity(spec, where),
+        cfg_number(spec, "amplitude_ms", where, nonneg=True),
+        cfg_number(spec, "period_s", where, positive=True),
+        phase,
+    )
+
+
+def _shear_current(spec: Mapping[str, Any], where: str) -> ShearCurrent:
+    """Either the general form (``vel_ned_ms`` + ``gradient_per_s``) or the channel shear
+    (``speed_ms``, ``direction_deg``, ``shear_per_s``, ``axis_deg``)."""
+    cfg_keys(spec, {"type", "vel_ned_ms", "speed_ms", "direction_deg", "shear_per_s",
+                    "axis_deg", "gradient_per_s", "origin_m"}, where)
+    origin = cfg_vector(spec, "origin_m", where, (0.0, 0.0))
+    if "gradient_per_s" in spec:
+        return _shear_from_gradient(spec, where, origin)
+    if "vel_ned_ms" in spec:
+        raise ConfigError(f"{where}: vel_ned_ms goes with gradient_per_s; use speed_ms/direction_deg with shear_per_s")
+    speed = cfg_number(spec, "speed_ms", where, nonneg=True)
+    direction_deg = cfg_number(spec, "direction_deg", where)
+    shear = cfg_number(spec, "shear_per_s", where)
+    axis = math.radians(cfg_number(spec, "axis_deg", where, direction_deg + 90.0))
+    f = np.array((math.cos(math.radians(direction_deg)), math.sin(math.radians(direction_deg))))
+    a = np.array((math.cos(axis), math.sin(axis)))
+    G = shear * np.outer(f, a)
+    return ShearCurrent(tuple(speed * f), tuple(map(tuple, G.tolist())), origin)
+
+
+def _shear_from_gradient(spec: Mapping[str, Any], where: str, origin) -> ShearCurrent:
+    """The general shear: ``vel_ned_ms`` at ``origin`` and the 2x2 ``gradient_per_s``."""
+    if "shear_per_s" in spec or "axis_deg" in spec or "vel_ned_ms" not in spec:
+        raise ConfigError(
+            f"{where}: gradient_per_s goes with vel_ned_ms (not speed_ms/direction_deg/"
+            "shear_per_s/axis_deg)"
+        )
+    base = cfg_vector(spec, "vel_ned_ms", where, lengths=(2, 3))
+    G = spec["gradient_per_s"]
+    try:
+        Ga = np.asarray(G, dtype=float)
+        ok = Ga.shape == (2, 2) and bool(np.all(np.isfinite(Ga)))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ConfigError(f"{where}.gradient_per_s: must be a finite 2x2 matrix, got {G!r}")
+    return ShearCurrent(base, tuple(map(tuple, Ga.tolist())), origin)
+
+
+def _vortex_current(spec: Mapping[str, Any], where: str) -> VortexCurrent:
+    cfg_keys(spec, {"type", "center_m", "core_radius_m", "peak_speed_ms", "clockwise"}, where)
+    return VortexCurrent(
+        cfg_vector(spec, "center_m", where, (0.0, 0.0)),
+        cfg_number(spec, "core_radius_m", where, positive=True),
+        cfg_number(spec, "peak_speed_ms", where, nonneg=True),
+        cfg_bool(spec, "clockwise", where, True),
+    )
+
+
+def _sum_current(spec: Mapping[str, Any], where: str) -> SumCurrent:
+    """Each of ``fields`` built by :func:`current_from_config`, named by its index."""
+    cfg_keys(spec, {"type", "fields"}, where)
+    items = spec.get("fields")
+    if isinstance(items, (str, bytes, Mapping)) or not isinstance(items, Sequence) or not items:
+        raise ConfigError(f"{where}.fields: must be a non-empty list of current tables")
+    return SumCurrent(tuple(current_from_config(s, where=f"{where}.fields[{i}]") for i, s in enumerate(items)))
+
+
+_CURRENTS = {
+    "none": _no_current,
+    "constant": _constant_current,
+    "slowly_varying": _slowly_varying_current,
+    "shear": _shear_current,
+    "vortex": _vortex_current,
+    "sum": _sum_current,
+}
+"""Each current ``type`` and the function that builds it from its table ``(spec, where)``."""
+
+_KINDS = tuple(_CURRENTS)
 
 
 def current_from_config(spec: Mapping[str, Any], *, where: str = "environment.current"):
@@ -354,74 +453,7 @@ def current_from_config(spec: Mapping[str, Any], *, where: str = "environment.cu
     """
     spec = cfg_table(spec, where)
     kind = cfg_type(spec, where, _KINDS)
-    if kind == "none":
-        cfg_keys(spec, {"type"}, where)
-        return NoCurrent()
-    if kind == "constant":
-        cfg_keys(spec, {"type", "vel_ned_ms", "speed_ms", "direction_deg"}, where)
-        return ConstantCurrent(_velocity(spec, where))
-    if kind == "slowly_varying":
-        cfg_keys(spec, {"type", "vel_ned_ms", "speed_ms", "direction_deg", "amplitude_ms",
-                        "period_s", "phase_deg", "seed"}, where)
-        if "phase_deg" in spec and "seed" in spec:
-            raise ConfigError(f"{where}: give either phase_deg or seed, not both")
-        if "seed" in spec:
-            seed = spec["seed"]
-            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-                raise ConfigError(f"{where}.seed: must be an integer >= 0, got {seed!r}")
-            phase = float(np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi))
-        else:
-            phase = math.radians(cfg_number(spec, "phase_deg", where, 0.0))
-        return SlowlyVaryingCurrent(
-            _velocity(spec, where),
-            cfg_number(spec, "amplitude_ms", where, nonneg=True),
-            cfg_number(spec, "period_s", where, positive=True),
-            phase,
-        )
-    if kind == "shear":
-        cfg_keys(spec, {"type", "vel_ned_ms", "speed_ms", "direction_deg", "shear_per_s",
-                        "axis_deg", "gradient_per_s", "origin_m"}, where)
-        origin = cfg_vector(spec, "origin_m", where, (0.0, 0.0))
-        if "gradient_per_s" in spec:
-            if "shear_per_s" in spec or "axis_deg" in spec or "vel_ned_ms" not in spec:
-                raise ConfigError(
-                    f"{where}: gradient_per_s goes with vel_ned_ms (not speed_ms/direction_deg/"
-                    "shear_per_s/axis_deg)"
-                )
-            base = cfg_vector(spec, "vel_ned_ms", where, lengths=(2, 3))
-            G = spec["gradient_per_s"]
-            try:
-                Ga = np.asarray(G, dtype=float)
-                ok = Ga.shape == (2, 2) and bool(np.all(np.isfinite(Ga)))
-            except (TypeError, ValueError):
-                ok = False
-            if not ok:
-                raise ConfigError(f"{where}.gradient_per_s: must be a finite 2x2 matrix, got {G!r}")
-            return ShearCurrent(base, tuple(map(tuple, Ga.tolist())), origin)
-        if "vel_ned_ms" in spec:
-            raise ConfigError(f"{where}: vel_ned_ms goes with gradient_per_s; use speed_ms/direction_deg with shear_per_s")
-        speed = cfg_number(spec, "speed_ms", where, nonneg=True)
-        direction_deg = cfg_number(spec, "direction_deg", where)
-        shear = cfg_number(spec, "shear_per_s", where)
-        axis = math.radians(cfg_number(spec, "axis_deg", where, direction_deg + 90.0))
-        f = np.array((math.cos(math.radians(direction_deg)), math.sin(math.radians(direction_deg))))
-        a = np.array((math.cos(axis), math.sin(axis)))
-        G = shear * np.outer(f, a)
-        return ShearCurrent(tuple(speed * f), tuple(map(tuple, G.tolist())), origin)
-    if kind == "vortex":
-        cfg_keys(spec, {"type", "center_m", "core_radius_m", "peak_speed_ms", "clockwise"}, where)
-        return VortexCurrent(
-            cfg_vector(spec, "center_m", where, (0.0, 0.0)),
-            cfg_number(spec, "core_radius_m", where, positive=True),
-            cfg_number(spec, "peak_speed_ms", where, nonneg=True),
-            cfg_bool(spec, "clockwise", where, True),
-        )
-    # sum
-    cfg_keys(spec, {"type", "fields"}, where)
-    items = spec.get("fields")
-    if isinstance(items, (str, bytes, Mapping)) or not isinstance(items, Sequence) or not items:
-        raise ConfigError(f"{where}.fields: must be a non-empty list of current tables")
-    return SumCurrent(tuple(current_from_config(s, where=f"{where}.fields[{i}]") for i, s in enumerate(items)))
+    return _CURRENTS[kind](spec, where)
 
 
 def rate_disturbance_from_config(value, *, where: str = "environment.rate_disturbance_rads") -> RateDisturbance:
