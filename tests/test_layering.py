@@ -40,3 +40,24 @@ def test_a_node_built_from_a_fleet_file_loads_no_simulator_module():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]", r.stdout
+
+
+def _functions(package: str):
+    """(where, name, lines) of every function and method of ``package``."""
+    import ast
+    for f in sorted((ROOT / package).rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                yield f"{f.relative_to(ROOT).as_posix()}:{node.lineno}", node, node.end_lineno - node.lineno + 1
+
+
+def test_no_function_is_over_80_lines_and_the_node_core_stays_small():
+    """The house rule the architecture review set (issue 14): a function longer than a screen is
+    doing more than one job; NodeCore is the node's state machine over named parts."""
+    import ast
+    long = [(where, node.name, n) for package in ("mpf_outer", "sitl", "fleet")
+            for where, node, n in _functions(package) if not isinstance(node, ast.ClassDef) and n > 80]
+    assert long == []
+    core, = [n for where, node, n in _functions("mpf_outer") if isinstance(node, ast.ClassDef)
+             and node.name == "NodeCore"]
+    assert core < 250
