@@ -6,9 +6,10 @@ the SITL (``sitl``) do not.
 
 import mpf_outer as _mpf_outer  # noqa: F401  (first: one BLAS thread per process, see mpf_outer/__init__.py)
 
-try:
-    import tomli_w as _tomli_w  # noqa: F401
-    import tqdm as _tqdm  # noqa: F401
-except ModuleNotFoundError as _exc:
-    raise ModuleNotFoundError(f"mpf-fleet (the simulator and launcher) needs the 'sim' extra, which has "
-                              f"{_exc.name}: python3 -m pip install -e \".[sim]\"", name=_exc.name) from None
+SIM_EXTRA = ("tomli_w", "tqdm")
+
+
+def missing_sim_extra() -> list:
+    """The modules of the ``sim`` extra that are not installed."""
+    import importlib.util
+    return [m for m in SIM_EXTRA if importlib.util.find_spec(m) is None]

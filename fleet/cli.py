@@ -39,6 +39,8 @@ from mpf_outer.cliargs import udp_port as _port
 from mpf_outer import lifeline
 from mpf_outer.errors import MpfError
 
+from . import missing_sim_extra
+
 
 def _gain_report(sc, metrics: dict, result) -> list[str]:
     """What the design helper says of this scenario's gains (bounds (12)/(19), consensus)."""
@@ -606,6 +608,11 @@ def _sitl_commands(sub) -> None:
 def main(argv=None) -> int:
     lifeline.hold()                          # a launcher's child dies with it
     args = build_parser().parse_args(argv)
+    missing = missing_sim_extra()
+    if missing:
+        print(f"mpf-fleet: error: the simulator's 'sim' extra is not installed (no {', '.join(missing)}): "
+              f"python3 -m pip install -e \".[sim]\"", file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except MpfError as exc:

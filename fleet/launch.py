@@ -28,7 +28,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import tomli_w
 
 from mpf_outer.errors import MpfError
 from mpf_outer.lifeline import child_env
@@ -339,6 +338,7 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
     n = len(scn.vehicles)
     base, hub = free_udp_block(n + 1), free_udp_block(1)
     fleet_file = out / "fleet.toml"
+    import tomli_w                      # the 'sim' extra
     fleet_file.write_text(tomli_w.dumps(resolved_fleet(scn, base, hub, duration_s)))
     build_as_the_processes_will(fleet_file, events)
     fl = Fleet(out)

@@ -31,7 +31,6 @@ import subprocess
 import time
 from pathlib import Path
 
-import tomli_w
 
 from mpf_outer.errors import MpfError
 
@@ -137,6 +136,7 @@ def run_netns(scn: Scenario, out_dir, *, speedup: float = 8.0, duration_s: float
     ids = [v.id for v in scn.vehicles]
     topo = Topology(ids)
     fleet_file = out / "fleet.toml"
+    import tomli_w                      # the 'sim' extra
     fleet_file.write_text(tomli_w.dumps(netns_fleet(scn, topo, duration_s)))
     build_as_the_processes_will(fleet_file)       # a bad value fails here, before a namespace or process
     record = {"scenario": scn.name, "speedup": speedup, "duration_s": duration_s, "subnet": f"{topo.subnet}.0/24",
