@@ -10,6 +10,9 @@ Neighbour path variables arrive as messages at about 1 Hz; between messages
 :class:`NeighbourTable` propagates each with the rate the neighbour reported
 (not only held) and forgets it after a timeout, so a silent neighbour stops
 pulling on the consensus instead of pulling towards a stale value.
+
+Each term has one home here; (21) and (23) have a ``planar_*`` form beside
+the n-D one, on floats for n = 2 (see :mod:`.law`), tested to agree with it.
 """
 
 from __future__ import annotations
@@ -33,6 +36,19 @@ def error_correction(e, R, R_t, path_grad_t, k_e: float, eta_sat_m: float) -> tu
     return eta, -k_e * min(max(eta, -eta_sat_m), eta_sat_m)
 
 
+def planar_error_correction(e_x, e_y, c, s, c_t, s_t, gx, gy, k_e: float, eta_sat_m: float) -> tuple[float, float]:
+    """Error-correction term (21), n = 2, on floats: returns ``(eta_e, g_e)``.
+
+    The error ``(e_x, e_y)`` in the body frame, the vehicle's and the target's
+    yaw as ``(c, s)`` and ``(c_t, s_t)``, the path gradient ``(gx, gy)`` in the
+    target's frame (the conventions of the planar forms in :mod:`.law`).
+    """
+    Gx, Gy = c_t * gx - s_t * gy, s_t * gx + c_t * gy
+    eta = -(e_x * (c * Gx + s * Gy) + e_y * (-s * Gx + c * Gy))
+    sat = -eta_sat_m if eta < -eta_sat_m else eta_sat_m if eta > eta_sat_m else eta
+    return eta, -k_e * sat
+
+
 def rotation_correction(path_pos_t, path_grad_t, target_rate_rads) -> float:
     """Rotation-correction term (23), the least-squares solution of (22).
 
@@ -40,6 +56,15 @@ def rotation_correction(path_pos_t, path_grad_t, target_rate_rads) -> float:
     """
     g2 = float(path_grad_t @ path_grad_t)
     return -float(path_grad_t @ (skew(target_rate_rads) @ path_pos_t)) / g2
+
+
+def planar_rotation_correction(px, py, gx, gy, w_t) -> float:
+    """Rotation-correction term (23), n = 2: ``-w_t (g_y p_x - g_x p_y) / ||g||^2``.
+
+    The path point ``(px, py)`` and gradient ``g = (gx, gy)`` in the target's
+    frame, the target's yaw rate ``w_t``.
+    """
+    return -w_t * (gy * px - gx * py) / (gx * gx + gy * gy)
 
 
 def consensus(gamma: float, neighbour_gammas, k_c: float, period: float | None = None) -> float:
@@ -55,6 +80,11 @@ def consensus(gamma: float, neighbour_gammas, k_c: float, period: float | None =
             d = (d + 0.5 * period) % period - 0.5 * period
         total += d
     return -k_c * total
+
+
+def path_variable_rate(v_d: float, v_r: float, g_e: float, g_w: float) -> float:
+    """Path-variable dynamics (6)-(7): ``gamma_dot = v_d + theta``, ``theta = v_r + g_e + g_w``."""
+    return v_d + v_r + g_e + g_w
 
 
 def formation_value(gamma: float, neighbour_gammas, period: float | None = None) -> float:

@@ -1,4 +1,5 @@
-"""Path-variable dynamics of section 3.3: (21), (23), (24)-(25) and the neighbour table."""
+"""Path-variable dynamics of section 3.3: (21), (23), (24)-(25) and the neighbour table;
+the planar float forms of (21) and (23) against the n-D forms."""
 
 import math
 
@@ -58,6 +59,22 @@ def test_error_correction_is_the_gradient_of_v_and_saturates():
     assert g_e == pytest.approx(-2.0 * eta)
     _, g_sat = coord.error_correction(e, R, R_t, g, k_e=2.0, eta_sat_m=0.5)
     assert abs(g_sat) == pytest.approx(1.0) and math.copysign(1, g_sat) == math.copysign(1, g_e)
+
+
+def test_planar_corrections_equal_the_nd_forms():
+    """(21) and (23) on floats, as the planar controller runs them, against the numpy forms."""
+    rng = np.random.default_rng(5)
+    for k in range(500):
+        R, R_t = rot2(rng.uniform(-math.pi, math.pi)), rot2(rng.uniform(-math.pi, math.pi))
+        e, p, g = rng.normal(0, 3, 2), rng.normal(0, 20, 2), rng.normal(0, 1, 2)
+        k_e, sat = rng.uniform(0.1, 3.0), (1e6 if k % 2 else rng.uniform(0.05, 2.0))  # (21) saturated or not
+        w_t = rng.normal(0, 0.05)
+        eta, g_e = coord.error_correction(e, R, R_t, g, k_e, sat)
+        eta_p, g_e_p = coord.planar_error_correction(*e, R[0, 0], R[1, 0], R_t[0, 0], R_t[1, 0], *g, k_e, sat)
+        assert eta_p == pytest.approx(eta, rel=1e-12, abs=1e-12)
+        assert g_e_p == pytest.approx(g_e, rel=1e-12, abs=1e-12)
+        assert coord.planar_rotation_correction(*p, *g, w_t) == pytest.approx(
+            coord.rotation_correction(p, g, w_t), rel=1e-12, abs=1e-15)
 
 
 def test_consensus_wraps_closed_paths():

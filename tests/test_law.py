@@ -1,5 +1,6 @@
 """The law of section 3.1-3.2 on known cases: (5), Delta and its pseudo-inverse,
-(8) against the kinematics, (9)/(18), (11), and the Lyapunov decrease (14)."""
+(8) against the kinematics, (9)/(18), (11), and the Lyapunov decrease (14);
+the planar float forms against the n-D forms of the same equations."""
 
 import math
 
@@ -95,6 +96,42 @@ def _random_case(rng):
         v_t=rng.normal(0, 0.5, 2), w_t=rng.normal(0, 0.02),
         d_v=rng.normal(0, 0.2, 2), d_w=rng.normal(0, 0.05),
     )
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_planar_forms_equal_the_nd_forms(seed):
+    """(3)/(5), the feed-forward of (10), (11), (18) and (10)/(17): the float forms the planar
+    controller runs compute the numpy forms, on random states, paths and gains."""
+    rng = np.random.default_rng(100 + seed)
+    for k in range(200):
+        c = _random_case(rng)
+        R, R_t = rot2(c["yaw"]), rot2(c["yaw_t"])
+        cs, cs_t = (R[0, 0], R[1, 0]), (R_t[0, 0], R_t[1, 0])
+        eps = c["eps"]
+        p_path, grad = rng.normal(0, 20, 2), rng.normal(0, 1, 2)   # any vectors, not only a path's
+        gamma_dot = rng.uniform(-0.5, 2.0)
+        kp = rng.uniform(0.05, 1.0, 2)
+        rho, eps_w = (0.0 if k % 4 == 0 else rng.uniform(0.01, 1.0)), rng.uniform(0.1, 2.0)
+
+        e = law.mpf_error(c["pos"], R, eps, law.desired_position(c["p_t"], R_t, p_path))
+        e_p = law.planar_mpf_error(*c["pos"], *cs, *eps, *c["p_t"], *cs_t, *p_path)
+        assert e_p == pytest.approx(e, rel=1e-12, abs=1e-12)
+        if k % 2:                                     # inside the ball of (11) half of the time
+            e = e * (rng.uniform(0.0, 0.9) * eps_w / np.linalg.norm(e))
+        w = law.sliding_term(e, rho, eps_w)
+        w_p = law.planar_sliding_term(*e, rho, eps_w)
+        assert w_p == pytest.approx(w, rel=1e-12, abs=1e-15)
+        d_hat = law.total_disturbance(R, eps, c["d_v"], c["d_w"])
+        d_p = law.planar_total_disturbance(*cs, *eps, *c["d_v"], c["d_w"])
+        assert d_p == pytest.approx(d_hat, rel=1e-12, abs=1e-15)
+        ff = law.feedforward(R, R_t, c["v_t"], c["w_t"], p_path, grad, gamma_dot)
+        ff_p = law.planar_feedforward(*cs, *cs_t, *c["v_t"], c["w_t"], *p_path, *grad, gamma_dot)
+        assert ff_p == pytest.approx(ff, rel=1e-12, abs=1e-12)
+        Dpinv = law.delta_pinv(eps)
+        for d_nd, d_pl in ((None, (0.0, 0.0)), (d_hat, d_p)):    # (10) and (17)
+            u = law.control_law(Dpinv, np.diag(kp), e, ff, w, d_nd)
+            u_p = law.planar_control_law(*kp, *e, *ff_p, *w_p, *d_pl, *eps)
+            assert u_p == pytest.approx(u, rel=1e-10, abs=1e-12)
 
 
 def _e_of(c, pos, yaw, p_t, yaw_t, gamma):
