@@ -13,9 +13,13 @@ A step at time ``t``:
    applied over the last step;
 3. evaluate the path, the MPF error (5), the corrections (21), (23) and the
    consensus (24), giving ``gamma_dot`` (6)-(7);
-4. evaluate the law (10) or (17) with the sliding term (11);
+4. evaluate the law (10) or (17) with the sliding term (11) and the
+   disturbance estimate (18);
 5. apply the turning manoeuvre of Remark 4.1 while the law asks for a negative
    forward speed, and saturate to the limits.
+
+Steps 3-4 only compose: every equation is a function of :mod:`.law` or
+:mod:`.coordination`, whose ``planar_*`` float forms the 2D step runs.
 
 Outputs are always finite and within :class:`~mpf_outer.config.Limits`; a
 non-finite input yields a stop setpoint (zero speed, zero rate) and is counted.
@@ -108,9 +112,10 @@ class CmpfController:
             else None
         )
         self.gamma = float(gamma0)
-        # The planar law runs on floats (about 5x faster than small numpy
-        # arrays); ``generic=True`` runs the numpy form of :mod:`.law` instead,
-        # which is the reference the planar form is tested against.
+        # The planar step runs the float forms (``planar_*``) of :mod:`.law`
+        # and :mod:`.coordination`, about 5x faster than small numpy arrays;
+        # ``generic=True`` runs their numpy forms instead, the reference the
+        # planar ones are tested against.
         self._planar = config.dim == 2 and not generic
         self.invalid_inputs = 0
         self.steps = 0
@@ -169,11 +174,8 @@ class CmpfController:
             self._t_prev = None  # the next valid step starts afresh
             return self._stop(t, "no_target")
         if self._planar:
-            p_t = R_t = v_t = w_t = None
-            tp, tv = target.pos_ned_m, target.vel_ned_ms
-            if not (len(tp) == 2 and len(tv) == 2 and math.isfinite(
-                    float(tp[0]) + float(tp[1]) + float(tv[0]) + float(tv[1])
-                    + float(target.yaw_rad) + float(target.yaw_rate_rads))):
+            target_f = self._planar_target(target)
+            if target_f is None:
                 self.invalid_inputs += 1
                 return self._stop(t, "invalid_input")
         else:
@@ -194,17 +196,17 @@ class CmpfController:
         self._t_prev = t
 
         if self._planar:
-            return self._step_planar(t, pos, R, target)
+            return self._step_planar(t, pos, R, target_f)
 
-        # 3. path, MPF error (5), corrections (21), (23), consensus (24).
+        # 3. path, MPF error (3), (5); corrections (21), (23), consensus (24); gamma_dot (6)-(7).
         p_path, grad = self.path.evaluate(self.gamma)
         e = law.mpf_error(pos, R, self._eps, law.desired_position(p_t, R_t, p_path))
         _, g_e = coord.error_correction(e, R, R_t, grad, cfg.k_e, cfg.eta_sat_m)
         g_w = coord.rotation_correction(p_path, grad, w_t)
         v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
-        gamma_dot = cfg.vd_ms + v_r + g_e + g_w
+        gamma_dot = coord.path_variable_rate(cfg.vd_ms, v_r, g_e, g_w)
 
-        # 4. the law (10) / (17) with the sliding term (11).
+        # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).
         ff = law.feedforward(R, R_t, v_t, w_t, p_path, grad, gamma_dot)
         w = law.sliding_term(e, cfg.rho_ms, cfg.eps_w_m)
         d_hat = None
@@ -230,58 +232,42 @@ class CmpfController:
             d_w_hat_rads=tuple(obs.d_w_rads.tolist()) if obs else (),
         )
 
-    def _step_planar(self, t: float, pos: np.ndarray, R: np.ndarray, target: TargetInput) -> Setpoint:
-        """Steps 3-5 for n = 2, the same equations as the generic path written out on floats."""
+    def _step_planar(self, t: float, pos: np.ndarray, R: np.ndarray, target_f: tuple) -> Setpoint:
+        """Steps 3-5 for n = 2: the planar forms of the same equations, on floats.
+
+        ``target_f`` is the target as :meth:`_planar_target` gives it.
+        """
         cfg = self.config
         e1, e2 = cfg.epsilon_m
-        c, s = float(R[0, 0]), float(R[1, 0])              # R = [[c, -s], [s, c]]
-        ct, st = math.cos(target.yaw_rad), math.sin(target.yaw_rad)
-        w_t = float(target.yaw_rate_rads)
+        x, y = pos.tolist()
+        (c, _), (s, _) = R.tolist()                        # R = [[c, -s], [s, c]]
+        x_t, y_t, v_tn, v_te, yaw_t, w_t = target_f
+        ct, st = math.cos(yaw_t), math.sin(yaw_t)
         p_path, grad = self.path.evaluate(self.gamma)
-        ppx, ppy = float(p_path[0]), float(p_path[1])
-        gx, gy = float(grad[0]), float(grad[1])
-        # (3) p_d = p_t + R_t p^t and (5) e = R^T (p - p_d) + eps
-        dx = float(pos[0]) - float(target.pos_ned_m[0]) - (ct * ppx - st * ppy)
-        dy = float(pos[1]) - float(target.pos_ned_m[1]) - (st * ppx + ct * ppy)
-        ex = c * dx + s * dy + e1
-        ey = -s * dx + c * dy + e2
-        # (21) eta = -e^T R^T R_t grad, g_e = -k_e sat(eta)
-        Gx, Gy = ct * gx - st * gy, st * gx + ct * gy
-        eta = -(ex * (c * Gx + s * Gy) + ey * (-s * Gx + c * Gy))
-        g_e = -cfg.k_e * _clamp(eta, -cfg.eta_sat_m, cfg.eta_sat_m)
-        # (23) g_w = -grad^T S(w_t) p / |grad|^2
-        g_w = -w_t * (gy * ppx - gx * ppy) / (gx * gx + gy * gy)
-        # (24) consensus, then (6)-(7)
+        ppx, ppy = p_path.tolist()
+        gx, gy = grad.tolist()
+        # 3. MPF error (3), (5); corrections (21), (23), consensus (24); gamma_dot (6)-(7).
+        ex, ey = law.planar_mpf_error(x, y, c, s, e1, e2, x_t, y_t, ct, st, ppx, ppy)
+        _, g_e = coord.planar_error_correction(ex, ey, c, s, ct, st, gx, gy, cfg.k_e, cfg.eta_sat_m)
+        g_w = coord.planar_rotation_correction(ppx, ppy, gx, gy, w_t)
         v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
-        gamma_dot = cfg.vd_ms + v_r + g_e + g_w
-        # feed-forward of (10): R^T (v_t + R_t (S(w_t) p^t + grad gamma_dot))
-        pvx, pvy = -w_t * ppy + gx * gamma_dot, w_t * ppx + gy * gamma_dot
-        fn = float(target.vel_ned_ms[0]) + ct * pvx - st * pvy
-        fe = float(target.vel_ned_ms[1]) + st * pvx + ct * pvy
-        ffx, ffy = c * fn + s * fe, -s * fn + c * fe
-        # (11) sliding term
-        if cfg.rho_ms > 0.0:
-            k = cfg.rho_ms / max(math.hypot(ex, ey), cfg.eps_w_m)
-            wx, wy = k * ex, k * ey
-        else:
-            wx = wy = 0.0
-        # (18) d_hat = R^T d_v_hat + s_eps d_w_hat
+        gamma_dot = coord.path_variable_rate(cfg.vd_ms, v_r, g_e, g_w)
+        # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).
+        ffx, ffy = law.planar_feedforward(c, s, ct, st, v_tn, v_te, w_t, ppx, ppy, gx, gy, gamma_dot)
+        wx, wy = law.planar_sliding_term(ex, ey, cfg.rho_ms, cfg.eps_w_m)
         obs = self.observer
         if obs is not None:
             dvn, dve = obs.d_v
             dw = obs.d_w[0]
-            dhx, dhy = c * dvn + s * dve - e2 * dw, -s * dvn + c * dve + e1 * dw
+            dhx, dhy = law.planar_total_disturbance(c, s, e1, e2, dvn, dve, dw)
         else:
             dhx = dhy = 0.0
         kpx, kpy = cfg.kp
-        vx = -kpx * ex + ffx - wx - dhx
-        vy = -kpy * ey + ffy - wy - dhy
-        # (10)/(17): u = Delta^-1 v with Delta = [[1, -e2], [0, e1]]
-        r_law = vy / e1
-        v_law = vx + e2 * r_law
+        v_law, r_law = law.planar_control_law(kpx, kpy, ex, ey, ffx, ffy, wx, wy, dhx, dhy, e1, e2)
         if not (math.isfinite(v_law) and math.isfinite(r_law)):
             self.invalid_inputs += 1
             return self._stop(t, "invalid_input")
+        # 5. turning manoeuvre (Remark 4.1) and saturation.
         speed, rates, mode, saturated = self._limit(v_law, (r_law,), ey)
         self._gamma_dot = gamma_dot
         self._applied_speed = speed
@@ -324,6 +310,16 @@ class CmpfController:
         self._applied_rates = (0.0,) * n_rates
         return Setpoint(t=t, speed_ms=speed, rates_rads=(0.0,) * n_rates, mode=mode, saturated=False,
                         gamma=self.gamma)
+
+    @staticmethod
+    def _planar_target(target: TargetInput):
+        """The target as floats ``(x_t, y_t, v_tn, v_te, yaw_t, w_t)``, or None when it is not finite and planar."""
+        tp, tv = target.pos_ned_m, target.vel_ned_ms
+        if len(tp) != 2 or len(tv) != 2:
+            return None
+        x_t, y_t, v_tn, v_te = float(tp[0]), float(tp[1]), float(tv[0]), float(tv[1])
+        yaw_t, w_t = float(target.yaw_rad), float(target.yaw_rate_rads)
+        return (x_t, y_t, v_tn, v_te, yaw_t, w_t) if math.isfinite(x_t + y_t + v_tn + v_te + yaw_t + w_t) else None
 
     def _lift_target(self, target: TargetInput):
         """Target pose and velocities in the controller's dimension (a surface target only yaws)."""

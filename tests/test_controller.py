@@ -12,7 +12,7 @@ from mpf_outer.config import ControllerConfig, Limits
 from mpf_outer.controller import CmpfController, TargetInput
 from mpf_outer.design import steady_state_error
 from mpf_outer.geometry import rot2, rot3
-from mpf_outer.paths import Circle, Helix, Line
+from mpf_outer.paths import Circle, Ellipse, Helix, Line
 
 from .kinematics import step2, step3
 
@@ -208,14 +208,20 @@ def test_config_validation_names_the_field():
         CmpfController(ControllerConfig(), Helix(radius_m=5.0, climb_per_turn_m=1.0))
 
 
+PATHS = {"circle": lambda: Circle(radius_m=25.0, phase_rad=1.0),
+         "ellipse": lambda: Ellipse(semi_major_m=40.0, semi_minor_m=15.0),
+         "line": lambda: Line(start_m=(-5.0, 3.0), heading_rad=0.7)}
+
+
+@pytest.mark.parametrize("path", sorted(PATHS))
 @pytest.mark.parametrize("rho, observer, eps", [(0.0, False, (1.0, 0.0)), (0.2, False, (1.0, 0.3)),
                                                 (0.2, True, (0.8, -0.2))])
-def test_planar_fast_path_equals_the_generic_law(rho, observer, eps):
-    """The float form of the planar step computes exactly the numpy form of (5)-(24)."""
+def test_planar_fast_path_equals_the_generic_law(rho, observer, eps, path):
+    """The planar forms the 2D step runs compute the numpy forms of (3)-(24), step by step in closed loop."""
     rng = np.random.default_rng(21)
     cfg = ControllerConfig(rho_ms=rho, observer=observer, epsilon_m=eps)
-    a = CmpfController(cfg, Circle(radius_m=25.0, phase_rad=1.0), gamma0=3.0)
-    b = CmpfController(cfg, Circle(radius_m=25.0, phase_rad=1.0), gamma0=3.0, generic=True)
+    a = CmpfController(cfg, PATHS[path](), gamma0=3.0)
+    b = CmpfController(cfg, PATHS[path](), gamma0=3.0, generic=True)
     pos, yaw = np.array([10.0, -20.0]), 0.4
     for k in range(400):
         t = 0.1 * k
