@@ -179,12 +179,16 @@ def attitude_rates_setpoint(speed_ms: float, rates_rads, speed_scale_ms: float, 
 
 @dataclass(frozen=True)
 class PoseFix:
-    """A position fix in the fleet's NED frame; ``t_s`` is the sender's stamp in seconds."""
+    """A position fix in the fleet's NED frame; ``t_s`` is the sender's stamp in seconds.
+
+    ``vel_ned_ms`` is NaN where the sender gives no velocity, ``heading_rad`` and
+    ``yaw_rate_rads`` None where it gives none (or says they are not valid)."""
 
     t_s: float
     pos_ned_m: np.ndarray
     vel_ned_ms: np.ndarray
     heading_rad: float | None
+    yaw_rate_rads: float | None = None
 
 
 def pose_from_global_position_int(msg, origin: tuple) -> PoseFix | None:
@@ -210,9 +214,10 @@ FT_POS, FT_VEL, FT_ATT_RATES = 1, 2, 8      # FOLLOW_TARGET est_capabilities bit
 def pose_from_follow_target(msg, origin: tuple) -> PoseFix | None:
     """FOLLOW_TARGET -> NED at the fleet origin; None without a valid position.
 
-    The heading comes from ``attitude_q`` (yaw of the NED-to-body quaternion)
-    only when the sender says attitude is valid (bit 3); the velocity only when
-    bit 1 is set (else zeros, with ``heading_rad`` then decided by the caller).
+    The heading comes from ``attitude_q`` (yaw of the NED-to-body quaternion) and
+    the yaw rate from ``rates[2]`` only when the sender says attitude and rates are
+    valid (bit 3; a NaN rate there means the sender has none); the velocity only
+    when bit 1 is set (else NaN, with ``heading_rad`` then decided by the caller).
     """
     if not msg.est_capabilities & FT_POS:
         return None
@@ -222,15 +227,27 @@ def pose_from_follow_target(msg, origin: tuple) -> PoseFix | None:
     alt = float(msg.alt) if math.isfinite(msg.alt) else 0.0
     n, e, d = pymap3d.geodetic2ned(lat, lon, alt, *origin)
     vel = np.array([float(v) for v in msg.vel]) if msg.est_capabilities & FT_VEL else np.full(3, np.nan)
-    heading = None
+    heading = rate = None
     if msg.est_capabilities & FT_ATT_RATES:
         w, x, y, z = (float(q) for q in msg.attitude_q)
         heading = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
         if not math.isfinite(heading):
             heading = None
+        rate = float(msg.rates[2])
     if not all(math.isfinite(v) for v in (n, e, d)):
         return None
-    return PoseFix(msg.timestamp * 1e-3, np.array([n, e, d]), vel, heading)
+    return PoseFix(msg.timestamp * 1e-3, np.array([n, e, d]), vel, heading, rate)
+
+
+def target_yaw_rate(msg) -> float | None:
+    """A target's ATTITUDE yawspeed (rad/s), or None when not finite."""
+    rate = float(msg.yawspeed)
+    return rate if math.isfinite(rate) else None
+
+
+def boot_time_s(msg) -> float:
+    """A message's ``time_boot_ms`` in seconds."""
+    return msg.time_boot_ms * 1e-3
 
 
 def neighbour_message(gamma_m: float, gamma_rate_ms: float, t_fleet_s: float):

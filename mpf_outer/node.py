@@ -54,7 +54,7 @@ from .autopilot import AutopilotSession
 from .controller import CmpfController, TargetInput
 from .errors import ConfigError
 from .estimator import TargetEstimator
-from .feeds import NeighbourFeed, TargetFeed
+from .feeds import TARGET_FIELDS, NeighbourFeed, TargetFeed
 from .helm import Helm
 from .nodeparts import (
     ControlGrid,
@@ -98,6 +98,8 @@ class NodeConfig:
     setpoint_check_s: float = 5.0          # window of the achieved-vs-commanded check
     pre_stream_s: float = 1.0              # PX4: setpoints streamed before asking for OFFBOARD
     latency_compensation: bool = True      # TIMESYNC the autopilot link and predict the pose over it
+    target_fields: tuple = ()              # what the target reports that the estimator fuses: "velocity",
+    #                                        "yaw_rate" (feeds.TARGET_FIELDS); its pose is always used
 
     def __post_init__(self):
         for name in ("vehicle_sysid", "target_sysid"):
@@ -115,6 +117,10 @@ class NodeConfig:
         for name in ("auto_engage", "latency_compensation"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"node.{name}: true or false, got {getattr(self, name)!r}")
+        fields_ok = isinstance(self.target_fields, (list, tuple)) and set(self.target_fields) <= set(TARGET_FIELDS)
+        if not fields_ok:
+            raise ConfigError(f"node.target_fields: a list of {', '.join(TARGET_FIELDS)}, got {self.target_fields!r}")
+        object.__setattr__(self, "target_fields", tuple(self.target_fields))
         if self.target_lost_action not in ("hold", "loiter"):
             raise ConfigError(f"node.target_lost_action: 'hold' or 'loiter', got {self.target_lost_action!r}")
         positive = ("control_rate_hz", "neighbour_period_s", "telemetry_timeout_s", "command_retry_s",
@@ -149,6 +155,7 @@ class NodeStats:
     invalid_telemetry: int = 0             # NaN attitude, lat = lon = 0, ...
     target_fixes: int = 0
     target_rejected: int = 0               # invalid, stale or outside the estimator's gate
+    target_fields_ignored: int = 0         # reported velocity / yaw rate not finite, out of range or not valid
     target_implausible: int = 0            # control steps with an implausibly fast target estimate
     neighbour_messages: int = 0
     neighbour_rejected: int = 0            # not finite, from the future, older than the last
@@ -186,7 +193,8 @@ class NodeCore:
         self.autopilot = AutopilotSession(c.vehicle_sysid, c.profile, c.command_retry_s, c.command_attempts,
                                           c.auto_engage, c.pre_stream_s, emit=self._out.append, say=self._tell)
         self.nav = OwnNavigation(c.origin, c.telemetry_timeout_s, c.latency_compensation)
-        self.target_feed = TargetFeed(self.estimator, c.origin, c.cog_min_speed_ms)
+        self.target_feed = TargetFeed(self.estimator, c.origin, c.cog_min_speed_ms, c.target_fields,
+                                      count=self.stats.count)
         self.neighbour_feed = NeighbourFeed(self.controller)
         self.target = TargetWatch(c.target_max_speed_ms, c.target_lost_action)
         self.separation = SeparationGuard(c.vehicle_sysid, c.min_separation_m, c.slow_distance_m,
@@ -247,8 +255,8 @@ class NodeCore:
         c = self.config
         if src == c.vehicle_sysid and comp == 1:
             self._from_vehicle(kind, msg, t)
-        elif src == c.target_sysid and kind in ("GLOBAL_POSITION_INT", "FOLLOW_TARGET"):
-            self.stats.count(self.target_feed.handle(kind, msg, t))
+        elif src == c.target_sysid and kind in ("GLOBAL_POSITION_INT", "FOLLOW_TARGET", "ATTITUDE", "SYSTEM_TIME"):
+            self.stats.count(self.target_feed.handle(kind, msg, t, self.fleet_offset_s))
         elif src in c.neighbours and kind == "DEBUG_VECT":
             self.stats.count(self.neighbour_feed.handle(src, msg, t, self.fleet_offset_s))
         elif kind == "GLOBAL_POSITION_INT" and comp == 1 and src != c.vehicle_sysid \

@@ -180,16 +180,17 @@ def test_own_navigation_takes_the_fleet_time_and_its_own_timesync_answers_only()
 
 class _Estimator:
     def __init__(self):
-        self.fixes, self.accept = [], True
+        self.fixes, self.extras, self.accept = [], [], True
 
-    def update(self, t, pos, heading):
+    def update(self, t, pos, heading, **extra):
         self.fixes.append((t, tuple(pos), heading))
+        self.extras.append(extra)
         return self.accept
 
 
 def test_the_target_feed_prefers_follow_target_and_uses_the_course_only_when_moving():
     est = _Estimator()
-    feed = TargetFeed(est, ORIGIN, cog_min_speed_ms=0.5)
+    feed = TargetFeed(est, ORIGIN, cog_min_speed_ms=0.5, fields=())
     assert feed.handle("GLOBAL_POSITION_INT", _gpi(2000, 30.0, 0.0, vn=0.0, ve=1.0), 7.0) == TargetFeed.FIX
     assert feed.handle("GLOBAL_POSITION_INT", _gpi(3000, 30.0, 1.0, vn=0.2, ve=0.0), 8.0) == TargetFeed.FIX
     (t1, p1, h1), (t2, _, h2) = est.fixes
@@ -208,7 +209,7 @@ def test_the_target_feed_prefers_follow_target_and_uses_the_course_only_when_mov
 def test_the_target_feed_takes_nmea2000_with_heading_else_course():
     from mpf_outer.nmea2000 import TargetFix
     est = _Estimator()
-    feed = TargetFeed(est, ORIGIN)
+    feed = TargetFeed(est, ORIGIN, fields=())
     lat, lon, _ = pymap3d.ned2geodetic(0.0, 20.0, 0.0, *ORIGIN)
     assert feed.n2k(TargetFix(3.0, lat, lon, None, 4.0, 1.0, None, 7), 3.0) == TargetFeed.FIX
     est.accept = False                                      # outside the estimator's gate
@@ -216,6 +217,48 @@ def test_the_target_feed_takes_nmea2000_with_heading_else_course():
     (t, pos, heading), (_, _, own) = est.fixes
     assert own == 1.0                                       # its own heading first
     assert t == 3.0 and np.allclose(pos, (0.0, 20.0), atol=1e-6) and heading == pytest.approx(4.0 - 2 * math.pi)
+
+
+def _follow_target(t_ms, north, east, caps, vel=(float("nan"),) * 3, rates=(0.0, 0.0, float("nan")), yaw=0.0):
+    lat, lon, _ = pymap3d.ned2geodetic(north, east, 0.0, *ORIGIN)
+    q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    return _one(M.MAVLink_follow_target_message(t_ms, caps, int(round(lat * 1e7)), int(round(lon * 1e7)), 0.0,
+                                                list(vel), [0.0] * 3, q, list(rates), [0.0] * 3, 0))
+
+
+def test_the_target_feed_fuses_what_the_target_reports_and_counts_what_it_cannot_use():
+    est, ignored = _Estimator(), []
+    feed = TargetFeed(est, ORIGIN, count=ignored.append)
+    # FOLLOW_TARGET with position, velocity and attitude + rates valid: all of it goes in
+    feed.handle("FOLLOW_TARGET", _follow_target(1000, 0.0, 0.0, 0b1011, vel=(1.0, 0.5, 0.0), rates=(0, 0, 0.05)), 1.2)
+    assert est.extras[-1] == {"vel_ned_ms": (1.0, 0.5), "yaw_rate_rads": pytest.approx(0.05)} and ignored == []
+    # position and heading only (bit 1 clear, a NaN rate): the fields are left out and counted
+    feed.handle("FOLLOW_TARGET", _follow_target(2000, 1.0, 0.0, 0b1001, yaw=0.3), 2.2)
+    assert est.extras[-1] == {} and est.fixes[-1][2] == pytest.approx(0.3, abs=1e-6)
+    assert ignored == [TargetFeed.FIELD_IGNORED] * 2
+    # the target's ATTITUDE yawspeed stands in for a rate FOLLOW_TARGET does not carry, while fresh
+    feed.handle("ATTITUDE", _one(M.MAVLink_attitude_message(0, 0.0, 0.0, 0.3, 0.0, 0.0, -0.02)), 2.9)
+    feed.handle("FOLLOW_TARGET", _follow_target(3000, 2.0, 0.0, 0b0011, vel=(1.0, 0.0, 0.0)), 3.2)
+    assert est.extras[-1] == {"vel_ned_ms": (1.0, 0.0), "yaw_rate_rads": pytest.approx(-0.02)}
+    feed.handle("FOLLOW_TARGET", _follow_target(5000, 4.0, 0.0, 0b0011, vel=(99.0, 0.0, 0.0)), 5.2)
+    assert est.extras[-1] == {} and len(ignored) == 3       # 99 m/s: garbage; the ATTITUDE is stale now
+    only_pose = TargetFeed(_Estimator(), ORIGIN, fields=())
+    only_pose.handle("FOLLOW_TARGET", _follow_target(1000, 0.0, 0.0, 0b1011, vel=(1.0, 0.5, 0.0)), 1.2)
+    assert only_pose.estimator.extras == [{}]
+
+
+def test_with_the_targets_own_clock_a_fix_is_stamped_at_its_sample_time_not_its_arrival():
+    est = _Estimator()
+    feed = TargetFeed(est, ORIGIN, fields=())
+    fleet_offset = 5.0 - 1_700_000_000.0                     # our clock minus fleet time
+    feed.handle("GLOBAL_POSITION_INT", _gpi(10_000, 0.0, 0.0), 12.0)    # no target clock yet: least delay
+    assert est.fixes[-1][0] == 12.0
+    st = _one(M.MAVLink_system_time_message(int((1_700_000_000.0 + 4.0) * 1e6), 11_000))   # boot 11 s = fleet 4 s
+    assert feed.handle("SYSTEM_TIME", st, 12.5, fleet_offset) is None
+    feed.handle("GLOBAL_POSITION_INT", _gpi(12_000, 1.0, 0.0), 13.0, fleet_offset)       # sampled at fleet 5 s
+    assert est.fixes[-1][0] == pytest.approx(5.0 + 5.0)       # = our 10 s: 3 s of link delay taken out
+    feed.handle("GLOBAL_POSITION_INT", _gpi(13_000, 2.0, 0.0), 14.0, None)               # no fleet time: as before
+    assert est.fixes[-1][0] == pytest.approx(13.0 + 1.0)       # the least delay seen: 1 s
 
 
 def test_the_neighbour_feed_places_fleet_stamps_and_refuses_the_future():
