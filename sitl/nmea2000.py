@@ -1,5 +1,5 @@
-"""The SITL target on an NMEA 2000 bus: :func:`target_pgns` encodes one target pose
-as its four PGNs (pure), and :class:`Nmea2000Publisher` owns a python-can bus and
+"""The SITL target on an NMEA 2000 bus: :func:`target_pgns` encodes one target fix
+as the PGNs of what it reports (pure), and :class:`Nmea2000Publisher` owns a python-can bus and
 sends them. The wire's constants and the node's decoder are :mod:`mpf_outer.nmea2000`'s."""
 
 from __future__ import annotations
@@ -32,7 +32,6 @@ from mpf_outer.nmea2000 import (
     check_origin,
 )
 
-from .target import TargetTruth
 
 
 def geodetic_from_ned(
@@ -52,16 +51,24 @@ def _angle_on_wire(angle_rad: float) -> float:
     return (round((angle_rad % math.tau) / ANGLE_RES_RAD) % ANGLE_RAW_TURN) * ANGLE_RES_RAD
 
 
-def _finite_truth(truth: TargetTruth) -> tuple[float, float, float, float, float, float]:
+def _pair(v) -> tuple[float, float]:
+    a, b = (float(x) for x in v)
+    return a, b
+
+
+def _finite_truth(truth) -> tuple[float, float, float, Optional[tuple[float, float]], Optional[float]]:
+    """``(n, e, yaw, (vn, ve) or None, rate or None)``: a field the fix does not report is None."""
     try:
         n, e = (float(v) for v in truth.pos_ned_m)
-        vn, ve = (float(v) for v in truth.vel_ned_ms)
-        values = (n, e, float(truth.yaw_rad), vn, ve, float(truth.yaw_rate_rads))
-    except (TypeError, ValueError) as err:
+        yaw = float(truth.yaw_rad)
+        vel = None if truth.vel_ned_ms is None else _pair(truth.vel_ned_ms)
+        rate = None if truth.yaw_rate_rads is None else float(truth.yaw_rate_rads)
+    except (TypeError, ValueError, AttributeError) as err:
         raise Nmea2000Error(f"target truth is not 2D numeric NED: {err}") from err
+    values = (n, e, yaw, *(vel or ()), *(() if rate is None else (rate,)))
     if not all(math.isfinite(v) for v in values) or not math.isfinite(float(truth.t)):
         raise Nmea2000Error(f"target truth at t = {truth.t} is not finite: {values}")
-    return values
+    return n, e, yaw, vel, rate
 
 
 # Stateless for single-frame PGNs (its only state is the fast-packet sequence counter).
@@ -85,20 +92,27 @@ def _frame(pgn: int, priority: int, source: int, t: float, **values: Any) -> can
 
 
 def target_pgns(
-    truth: TargetTruth,
+    truth,
     origin: Sequence[float],
     *,
     source_address: int = 35,
     sid: int,
     priority: int = 2,
 ) -> list[can.Message]:
-    """The four CAN frames that carry one target pose, in :data:`TARGET_PGNS` order.
+    """The CAN frames that carry one target fix, in :data:`TARGET_PGNS` order: what it reports.
+
+    ``truth`` is a :class:`~sitl.target.TargetTruth` (which knows everything: all four
+    PGNs) or a :class:`~sitl.target_link.ReportedFix`, whose ``vel_ned_ms`` /
+    ``yaw_rate_rads`` are None when the target does not report them: then PGN 129026
+    (COG/SOG) / 127251 (rate of turn) is not sent, as by a device that has no such
+    sensor (sending it with "not available" fields would only be dropped and counted by
+    the node's decoder). Heading (127250) and position (129025) are always sent.
 
     ``origin`` is the NED frame's geodetic origin ``(lat_deg, lon_deg, alt_m)``.
     Heading is ``yaw_rad`` in [0, 2 pi) (reference True), COG the direction of
     ``vel_ned_ms`` (``truth.course_rad``: the yaw when the target is still) and SOG
-    its norm (both COG reference True), rate of turn ``yaw_rate_rads``. The three
-    PGNs with a sequence id carry ``sid`` (0..252), which ties them to one sample.
+    its norm (both COG reference True), rate of turn ``yaw_rate_rads``. The PGNs
+    with a sequence id carry ``sid`` (0..252), which ties them to one sample.
 
     Raises :class:`Nmea2000Error` (a ``ValueError``) on a non-finite truth, an
     origin out of range, a SOG or rate of turn outside the PGN's range, or
@@ -109,23 +123,23 @@ def target_pgns(
     check_int("priority", priority, 0, 7)
     if len(origin) != 3:
         raise Nmea2000Error(f"origin must be (lat_deg, lon_deg, alt_m), got {origin!r}")
-    n, e, yaw, vn, ve, rate = _finite_truth(truth)
+    n, e, yaw, vel, rate = _finite_truth(truth)
     lat, lon = geodetic_from_ned(*(float(v) for v in origin), n, e)
-    sog = math.hypot(vn, ve)
-    if sog > SOG_MAX_MS:
+    sog = None if vel is None else math.hypot(*vel)
+    if sog is not None and sog > SOG_MAX_MS:
         raise Nmea2000Error(f"SOG {sog} m/s exceeds PGN 129026's {SOG_MAX_MS} m/s")
-    if abs(rate) > RATE_MAX_RADS:
+    if rate is not None and abs(rate) > RATE_MAX_RADS:
         raise Nmea2000Error(f"rate of turn {rate} rad/s exceeds PGN 127251's {RATE_MAX_RADS}")
     t = truth.t
-    return [
-        _frame(PGN_VESSEL_HEADING, priority, source_address, t,
-               sid=sid, heading=_angle_on_wire(yaw), reference="True"),
-        _frame(PGN_RATE_OF_TURN, priority, source_address, t, sid=sid, rate=rate),
-        _frame(PGN_COG_SOG_RAPID, priority, source_address, t, sid=sid, cogReference="True",
-               cog=_angle_on_wire(truth.course_rad), sog=sog),
-        _frame(PGN_POSITION_RAPID, priority, source_address, t, latitude=lat, longitude=lon),
-    ]
-
+    frames = [_frame(PGN_VESSEL_HEADING, priority, source_address, t,
+                     sid=sid, heading=_angle_on_wire(yaw), reference="True")]
+    if rate is not None:
+        frames.append(_frame(PGN_RATE_OF_TURN, priority, source_address, t, sid=sid, rate=rate))
+    if sog is not None:
+        frames.append(_frame(PGN_COG_SOG_RAPID, priority, source_address, t, sid=sid, cogReference="True",
+                             cog=_angle_on_wire(truth.course_rad), sog=sog))
+    frames.append(_frame(PGN_POSITION_RAPID, priority, source_address, t, latitude=lat, longitude=lon))
+    return frames
 
 
 class Nmea2000Publisher:
@@ -158,8 +172,9 @@ class Nmea2000Publisher:
     def next_sid(self) -> int:
         return self._sid
 
-    def publish(self, truth: TargetTruth, origin: Sequence[float]) -> list[can.Message]:
-        """Send one pose; returns the frames sent. Raises :class:`Nmea2000Error` on a
+    def publish(self, truth, origin: Sequence[float]) -> list[can.Message]:
+        """Send one fix (a :class:`~sitl.target.TargetTruth` or a :class:`~sitl.target_link.ReportedFix`);
+        returns the frames sent. Raises :class:`Nmea2000Error` on a
         pose that cannot be encoded (nothing is sent) and ``can.CanError`` when the
         bus refuses a frame; a closed publisher raises ``RuntimeError``."""
         if self._bus is None:

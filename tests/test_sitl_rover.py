@@ -361,26 +361,40 @@ def test_target_broadcasts_its_pose_at_1_hz_on_mavlink_and_for_nmea2000():
     import pymap3d
     from mpf_outer.nmea2000 import TargetFixDecoder
     from sitl.nmea2000 import target_pgns
-    from sitl.target_link import TargetBroadcaster
+    from sitl.target_link import ReportSpec, TargetBroadcaster
+    # a pose-only target (the default) says its pose only: FOLLOW_TARGET, no GLOBAL_POSITION_INT
     tb = TargetBroadcaster(sysid=100, origin=HOME, period_s=1.0)
     tb.advance(0.0)
     tb.advance(30.0)
     out = tb.pop_outgoing()
-    gpi = [m for m in out if m.get_type() == "GLOBAL_POSITION_INT"]
     ft = [m for m in out if m.get_type() == "FOLLOW_TARGET"]
-    assert len(gpi) == len(ft) == 31 and len([m for m in out if m.get_type() == "HEARTBEAT"]) == 31
+    assert len(ft) == 31 and len([m for m in out if m.get_type() == "HEARTBEAT"]) == 31
+    assert not [m for m in out if m.get_type() in ("GLOBAL_POSITION_INT", "ATTITUDE")]
     # the last fix is where the model says the target is, 0.5 m/s clockwise on the 60 m circle
-    n, e, _ = pymap3d.geodetic2ned(gpi[-1].lat * 1e-7, gpi[-1].lon * 1e-7, 0.0, *HOME)
+    n, e, _ = pymap3d.geodetic2ned(ft[-1].lat * 1e-7, ft[-1].lon * 1e-7, 0.0, *HOME)
     assert math.hypot(n - tb.truth.pos_ned_m[0], e - tb.truth.pos_ned_m[1]) < 0.05
-    assert math.hypot(gpi[-1].vx, gpi[-1].vy) == pytest.approx(50, abs=1)      # cm/s
-    assert ft[-1].est_capabilities == 0b1111 and ft[-1].rates[2] == pytest.approx(0.5 / 60, rel=1e-3)
+    assert ft[-1].est_capabilities == 0b1001 and all(math.isnan(v) for v in (*ft[-1].vel, *ft[-1].rates))
     fixes = tb.pop_fixes()
     assert len(fixes) == 31
     dec = TargetFixDecoder()
     got = [dec.feed(f, 30.0) for f in target_pgns(fixes[-1], HOME, sid=1)]
     fix = [g for g in got if g is not None][-1]
-    assert fix.lat_deg == pytest.approx(gpi[-1].lat * 1e-7, abs=2e-7)
+    assert fix.lat_deg == pytest.approx(ft[-1].lat * 1e-7, abs=2e-7)
     assert fix.heading_rad == pytest.approx(fixes[-1].yaw_rad % (2 * math.pi), abs=2e-4)
+    assert fix.sog_ms is None and fix.yaw_rate_rads is None
+    # one that reports its velocity and yaw rate (here noise-free) says them too
+    tb = TargetBroadcaster(sysid=100, origin=HOME, period_s=1.0, reports=ReportSpec(("velocity", "yaw_rate"), 0.0, 0.0))
+    tb.advance(0.0)
+    tb.advance(30.0)
+    out = tb.pop_outgoing()
+    gpi = [m for m in out if m.get_type() == "GLOBAL_POSITION_INT"]
+    ft = [m for m in out if m.get_type() == "FOLLOW_TARGET"]
+    assert len(gpi) == len(ft) == 31
+    assert math.hypot(gpi[-1].vx, gpi[-1].vy) == pytest.approx(50, abs=1)      # cm/s
+    assert ft[-1].est_capabilities == 0b1011 and ft[-1].rates[2] == pytest.approx(0.5 / 60, rel=1e-3)
+    got = [dec.feed(f, 31.0) for f in target_pgns(tb.pop_fixes()[-1], HOME, sid=2)]
+    fix = [g for g in got if g is not None][-1]
+    assert fix.sog_ms == pytest.approx(0.5, abs=0.01) and fix.yaw_rate_rads == pytest.approx(0.5 / 60, rel=1e-3)
 
 
 def test_target_dropouts_and_noise():
