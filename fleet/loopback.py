@@ -4,7 +4,7 @@ MAVLink hub the nodes share (the part mavlink-router plays in the field).
 :func:`sitl_endpoints` builds, from the fleet file's one schema, a SITL vehicle
 per ``[[vehicles]]`` entry (its start pose, frame, vehicle model and the
 scenario's current, with the fleet origin as home) and the target (its model,
-fix period, noise and loss), each on its own UDP port. It is the one way to run
+fix period, noise, loss and ``reports``), each on its own UDP port. It is the one way to run
 a SITL from a file (``mpf-fleet sitl FLEET.toml``): ``sitl/`` parses no file of
 its own, and the fleet file's tables are read by ``fleet.scenario`` with the
 parsers ``sitl/`` has for its parts (targets, currents, the vehicle model).
@@ -57,7 +57,7 @@ def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", o
     f = scn.fixes
     tgt = TargetBroadcaster(scn.target_link.sysid, home, scn.target, period_s=f.period_s, pos_noise_m=f.pos_noise_m,
                             heading_noise_rad=math.radians(f.heading_noise_deg), dropout=f.loss,
-                            rng=np.random.default_rng(scn.seed * 1000))
+                            rng=np.random.default_rng(scn.seed * 1000), reports=f.report_spec)
     # the target streams only to those who ask it (each node's target link), not to --out: in the
     # loopback fleet the target link is the target's one path, so silencing it silences the target
     eps.append(Endpoint(tgt, tgt.sysid, 0 if base_port == 0 else base_port + len(scn.vehicles), bind, (), key))

@@ -20,7 +20,9 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
                     (a real target: no model, MAVLink / NMEA 2000 only); and how nodes hear it:
                     sysid = 100, connection = "udpin:0.0.0.0:14600" (optional, else the vehicle's
                     link), source = "mavlink" | "nmea2000", n2k_interface, n2k_channel
-    [target_fixes]  period_s, pos_noise_m, heading_noise_deg, loss, delay_s, jitter_s
+    [target_fixes]  period_s, pos_noise_m, heading_noise_deg, loss, delay_s, jitter_s; what the target
+                    reports besides its pose: reports = ["velocity", "yaw_rate"] (default [], a pose
+                    only), velocity_noise_ms = 0.1 (per NED axis), yaw_rate_noise_dps = 0.1 (1-sigma)
     [estimator]     mpf_outer.estimator.EstimatorConfig fields
     [controller]    mpf_outer.config.ControllerConfig fields, [controller.limits]
     [vehicle_model] sitl.model.VehicleConfig fields
@@ -72,6 +74,7 @@ from mpf_outer.fleetfile import (
 from sitl.environment import current_from_config
 from sitl.model import VehicleConfig
 from sitl.target import target_from_config
+from sitl.target_link import REPORTS, VELOCITY_NOISE_MS, YAW_RATE_NOISE_DPS, ReportSpec
 
 
 @dataclass(frozen=True)
@@ -89,21 +92,46 @@ class LinkConfig:
 
 @dataclass(frozen=True)
 class FixConfig(LinkConfig):
-    """Target pose fixes as the vehicles receive them (section 4.1: at most 1 Hz): a link plus noise."""
+    """Target fixes as the vehicles receive them (section 4.1: at most 1 Hz): a link plus noise, and
+    what the target reports besides its pose (``reports``, from ``sitl.target_link.REPORTS``; none by
+    default: position and heading only) with the white noise of each (``velocity_noise_ms`` per NED
+    axis, ``yaw_rate_noise_dps``; defaults ``sitl.target_link.VELOCITY_NOISE_MS`` / ``YAW_RATE_NOISE_DPS``:
+    a small vessel's GNSS velocity and a MEMS gyro)."""
 
     pos_noise_m: float = 0.0
     heading_noise_deg: float = 0.0
+    reports: tuple = ()
+    velocity_noise_ms: float = VELOCITY_NOISE_MS
+    yaw_rate_noise_dps: float = YAW_RATE_NOISE_DPS
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("pos_noise_m", "heading_noise_deg"):
+        for name in ("pos_noise_m", "heading_noise_deg", "velocity_noise_ms", "yaw_rate_noise_dps"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"target_fixes.{name}: must be a number >= 0, got {v!r}")
+        reports = self.reports
+        if isinstance(reports, str) or not isinstance(reports, (tuple, list)):
+            raise ConfigError(f"target_fixes.reports: a list of {_REPORTS_WORDS} (or []), got {reports!r}")
+        for k, r in enumerate(reports):
+            if r not in REPORTS:
+                raise ConfigError(f"target_fixes.reports[{k}]: {r!r} is not something a target reports here; "
+                                  f"known: {_REPORTS_WORDS} (position and heading are always reported)")
+            if r in reports[:k]:
+                raise ConfigError(f"target_fixes.reports[{k}]: {r!r} is listed twice")
+        object.__setattr__(self, "reports", tuple(reports))
+
+    @property
+    def report_spec(self) -> ReportSpec:
+        """The reports in ``sitl.target_link``'s form (radians)."""
+        return ReportSpec(self.reports, self.velocity_noise_ms, math.radians(self.yaw_rate_noise_dps))
+
+
+_REPORTS_WORDS = ", ".join(f'"{r}"' for r in REPORTS)
 
 
 def _check_link(link, where: str) -> None:
-    for f in fields(link):
+    for f in fields(LinkConfig):
         v = getattr(link, f.name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ConfigError(f"{where}.{f.name}: expected a finite number, got {v!r}")
@@ -172,7 +200,8 @@ class Scenario:
             if "transient_s" in d and d["transient_s"] >= duration_s:
                 d.pop("transient_s")
         if noise_free:
-            d.setdefault("target_fixes", {}).update(pos_noise_m=0.0, heading_noise_deg=0.0, loss=0.0)
+            d.setdefault("target_fixes", {}).update(pos_noise_m=0.0, heading_noise_deg=0.0, loss=0.0,
+                                                    velocity_noise_ms=0.0, yaw_rate_noise_dps=0.0)
             d.setdefault("communication", {}).update(loss=0.0)
             d["name"] = d.get("name", self.name) + "+noise-free"
         return scenario_from_dict(d)

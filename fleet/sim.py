@@ -16,12 +16,21 @@ Timing (all derived from the scenario, none hard-coded):
   estimate of the target, predicted to the control instant;
 * target fixes every ``target_fixes.period_s``, sampled from the true target
   with noise, each delivered to each vehicle after ``delay_s + U(0, jitter_s)``
-  unless lost; the estimator gets the fix's own timestamp;
+  unless lost; the estimator gets the fix's own timestamp, and the fields the
+  target reports (``target_fixes.reports``: velocity, yaw rate) with their
+  noise, made by the function that makes the SITL target's
+  (``sitl.target_link.reported_fix``);
 * each vehicle sends ``(gamma, gamma_dot, t)`` to its neighbours every
   ``communication.period_s`` (senders staggered over the period), with the
   link's loss and delay.
 
 Messages are delivered at the first control instant at or after their arrival.
+
+``simulate(sc, true_target=True)`` feeds every controller the true target state
+(pose, velocity, yaw rate) instead of its estimate, the estimators running and
+recorded as ever: what is left of the MPF error is the control's own, the rest
+of a normal run's is the estimate's. ``on_step`` sees every control instant
+(``fleet.simout`` writes a run directory from it).
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ from mpf_outer.errors import ConfigError
 from mpf_outer.estimator import TargetEstimator
 from mpf_outer.geometry import rotation
 from sitl import model as vm
+from sitl.target_link import ESTIMATOR_KEYWORDS, reported_fix
 
 from .scenario import Scenario
 
@@ -131,13 +141,16 @@ class _Network:
     neighbour, with their schedules, their links' loss and delay, and the messages in flight.
 
     The random streams are split from ``SeedSequence(sc.seed)`` in a fixed order: the fixes'
-    noise, then one per fix link, then two per edge (one each way)."""
+    noise, then one per fix link, then two per edge (one each way); the reported fields' noise
+    is a third child of the seed, so a run that reports them has the pose-only run's poses."""
 
     def __init__(self, sc: Scenario):
         N = len(sc.vehicles)
         seq = np.random.SeedSequence(sc.seed)
-        s_fix, s_links = seq.spawn(2)
+        s_fix, s_links, s_reports = seq.spawn(3)       # (children 0 and 1 are spawn(2)'s)
         self.rng_fix = np.random.default_rng(s_fix)
+        self.rng_reports = np.random.default_rng(s_reports)
+        self.reports = sc.fixes.report_spec
         link_seeds = iter(s_links.spawn(N + 2 * len(sc.communication.edges)))
         self.fix_links = [_Link(sc.fixes, np.random.default_rng(next(link_seeds))) for _ in range(N)]
         self.neighbours = {i: [] for i in range(N)}
@@ -160,17 +173,20 @@ class _Network:
             noise = self.rng_fix.normal(size=3)
             pos = tgt.pos_ned_m + self.fixes.pos_noise_m * noise[:2]
             yaw = tgt.yaw_rad + self.heading_sigma_rad * noise[2]
+            fix = reported_fix(t, tgt, pos, yaw, self.reports, self.rng_reports)
+            payload = (t, pos, yaw, fix.estimator_kwargs())
             for i, link in enumerate(self.fix_links):
                 arr = link.arrival(t)
                 if arr is not None:
-                    self.queue.send(arr, "fix", i, (t, pos, yaw))
+                    self.queue.send(arr, "fix", i, payload)
             self.next_fix += self.fixes.period_s
 
     def deliver(self, t: float, fleet: "_Fleet", ids: list) -> None:
         """Hand what has arrived by ``t`` to its recipient's estimator or controller."""
         for kind, i, payload in self.queue.arrived(t):
             if kind == "fix":
-                fleet.ests[i].update(payload[0], payload[1], payload[2])
+                t_fix, pos, yaw, extra = payload
+                fleet.ests[i].update(t_fix, pos, yaw, **extra)     # extra: only the fields reported
             else:
                 j, gamma_j, rate_j, t_j = payload
                 fleet.ctrls[i].receive_neighbour(ids[j], gamma_j, rate_j, t_j)
@@ -251,9 +267,10 @@ def _record_vehicle(tr: Trace, k: int, i: int, st, gamma_m: float, sp, mpf_error
         tr.d_w_hat_rads[k, i] = sp.d_w_hat_rads[-1]
 
 
-def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult) -> list:
-    """Every controller at control instant ``k`` (time ``t``) on its own target estimate; the
-    setpoints, counted and recorded with the MPF error against the true target."""
+def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult, true_target: bool = False):
+    """Every controller at control instant ``k`` (time ``t``) on its own target estimate (or, with
+    ``true_target``, on the true target); the setpoints, counted and recorded with the MPF error
+    against the true target, and the estimates (None while invalid)."""
     dim = sc.dim
     tr = res.trace
     R_t_true = rotation(tgt.yaw_rad, dim)
@@ -261,21 +278,23 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult)
     tr.target_pos_ned_m[k] = tgt.pos_ned_m
     tr.target_yaw_rad[k] = tgt.yaw_rad
     tr.target_vel_true_ned_ms[k] = tgt.vel_ned_ms
-    sps = []
+    truth_in = TargetInput(tgt.pos_ned_m, tgt.yaw_rad, tgt.vel_ned_ms, tgt.yaw_rate_rads) if true_target else None
+    sps, ests = [], []
     for i, (vehicle, st, ctrl) in enumerate(zip(sc.vehicles, fleet.states, fleet.ctrls)):
         est = fleet.ests[i].estimate(t)
+        ests.append(est)
         target_in = None
         if est is not None:
             target_in = TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
             tr.target_vel_est_ned_ms[k, i] = est.vel_ned_ms
             tr.target_vel_err_ms[k, i] = math.hypot(*(est.vel_ned_ms - tgt.vel_ned_ms))
-        sp = ctrl.step(t, st.pos_ned_m, st.R, target_in)
+        sp = ctrl.step(t, st.pos_ned_m, st.R, truth_in if true_target else target_in)
         sps.append(sp)
         _count_setpoint(res, sp, vehicle.controller.limits)
         p_path = vehicle.path.position(ctrl.gamma)
         e_true = law.mpf_error(st.pos_ned_m, st.R, fleet.eps[i], law.desired_position(p_t_true, R_t_true, p_path))
         _record_vehicle(tr, k, i, st, ctrl.gamma, sp, math.sqrt(float(e_true @ e_true)))
-    return sps
+    return sps, ests
 
 
 def _physics(sc: Scenario, fleet: _Fleet, tgt, sps: list, t: float, sub: int, dt_p: float, rate_dist):
@@ -300,21 +319,38 @@ def _rate_disturbance(sc: Scenario):
     return sc.rate_disturbance_rads if sc.dim == 2 else np.array([0.0, 0.0, sc.rate_disturbance_rads])
 
 
-def simulate(sc: Scenario, progress=None) -> SimResult:
+def _check_reports(sc: Scenario) -> None:
+    """Reported fields need an estimator that takes them (``update(..., vel_ned_ms=, yaw_rate_rads=)``)."""
+    if not sc.fixes.reports:
+        return
+    import inspect
+    params = inspect.signature(TargetEstimator.update).parameters
+    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        return
+    missing = [ESTIMATOR_KEYWORDS[r] for r in sc.fixes.reports if ESTIMATOR_KEYWORDS[r] not in params]
+    if missing:
+        raise ConfigError(f"target_fixes.reports: {list(sc.fixes.reports)} needs a target estimator that fuses them; "
+                          f"this one's update() takes no {', '.join(missing)}")
+
+
+def simulate(sc: Scenario, progress=None, *, true_target: bool = False, on_step=None) -> SimResult:
     """Run ``sc`` to its end; ``progress(t_s, duration_s)`` is called now and then.
 
     Each control instant: target fixes leave the target, what has arrived is delivered, the
-    controllers run, neighbour messages leave, and the physics runs to the next instant."""
+    controllers run (on their estimates, or with ``true_target`` on the true target), neighbour
+    messages leave, ``on_step(k, t, tgt, fleet, setpoints, estimates)`` sees the instant, and the
+    physics runs to the next instant."""
     wall0 = time.perf_counter()
     dt_c = 1.0 / sc.control_rate_hz
     sub = max(1, int(round(sc.physics_rate_hz / sc.control_rate_hz)))
     dt_p = dt_c / sub
     steps = int(round(sc.duration_s * sc.control_rate_hz))
 
-    net = _Network(sc)
-    fleet = _Fleet.start(sc)
     if sc.target is None:
         raise ConfigError("target.type: 'external' has no model; the simulation needs circle, straight or stationary")
+    _check_reports(sc)
+    net = _Network(sc)
+    fleet = _Fleet.start(sc)
     tgt = sc.target.initial()
     rate_dist = _rate_disturbance(sc)
     ids = [v.id for v in sc.vehicles]
@@ -325,8 +361,10 @@ def simulate(sc: Scenario, progress=None) -> SimResult:
         t = k * dt_c
         net.send_fixes(t, tgt)
         net.deliver(t, fleet, ids)
-        sps = _control(sc, fleet, tgt, k, t, res)
+        sps, ests = _control(sc, fleet, tgt, k, t, res, true_target)
         net.send_gammas(t, fleet, sps)
+        if on_step is not None:
+            on_step(k, t, tgt, fleet, sps, ests)
         tgt = _physics(sc, fleet, tgt, sps, t, sub, dt_p, rate_dist)
         if progress is not None and k % progress_every == 0:
             progress(t, sc.duration_s)
@@ -335,6 +373,7 @@ def simulate(sc: Scenario, progress=None) -> SimResult:
         **net.lost(),
         "estimator": [dict(vars(e.stats)) if hasattr(e, "stats") else {} for e in fleet.ests],
         "controller_invalid_inputs": [c.invalid_inputs for c in fleet.ctrls],
+        "target_input": "truth" if true_target else "estimate",
     }
     res.wall_s = time.perf_counter() - wall0
     return res
