@@ -1,6 +1,6 @@
 """``mpf-fleet``: run fleets of CMPF vehicles.
 
-    mpf-fleet sim SCENARIO [--seed N] [--duration S] [--json FILE] [--noise-free]
+    mpf-fleet sim SCENARIO [--seed N] [--duration S] [--json FILE] [--noise-free] [--true-target] [--out DIR]
     mpf-fleet paper [--seeds N] [--duration S] [--workers N] [--json FILE]
     mpf-fleet scenarios
     mpf-fleet demo [--out DIR] [--speedup X|max] [--wall-clock] [--duration S]
@@ -70,6 +70,19 @@ def _gain_report(sc, metrics: dict, result) -> list[str]:
     return lines
 
 
+def _sim_progress(sc, show: bool):
+    """A progress bar on stderr (tqdm, the 'sim' extra) for ``simulate``'s ``progress``, and its closer."""
+    if not show:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(sc.duration_s), unit="s", desc=f"{sc.name} (simulated)", leave=False, file=sys.stderr)
+
+    def progress(t_s, _duration_s):
+        bar.update(round(t_s) - bar.n)
+    return progress, bar.close
+
+
 def cmd_sim(args) -> int:
     from .metrics import compute_metrics, summary_table
     from .scenario import load_scenario
@@ -78,15 +91,35 @@ def cmd_sim(args) -> int:
     sc = load_scenario(args.scenario)
     if args.seed is not None or args.duration is not None or args.noise_free:
         sc = sc.with_overrides(seed=args.seed, duration_s=args.duration, noise_free=args.noise_free)
-    result = simulate(sc)
+    writer = None
+    if args.out:
+        from .simout import RunDirWriter
+        writer = RunDirWriter(args.out, sc, true_target=args.true_target)
+    progress, done = _sim_progress(sc, not args.no_progress and sys.stderr.isatty())
+    try:
+        result = simulate(sc, progress, true_target=args.true_target, on_step=writer)
+    finally:
+        done()
+        if writer is not None:
+            writer.close()
     metrics = compute_metrics(result)
+    if args.true_target:
+        metrics["target_input"] = "truth"    # absent: the estimate, as ever
     print(summary_table(metrics))
+    if args.true_target:
+        print("target input: the TRUE target state (--true-target), not the estimate: the MPF error above is the "
+              "control's alone; without --true-target the difference is the estimate's")
     for line in _gain_report(sc, metrics, result):
         print("gains: " + line)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(metrics, fh, indent=2)
         print(f"metrics written to {args.json}")
+    if writer is not None:
+        pngs = writer.finish(result, metrics)
+        print(f"run directory {args.out}/: fleet.toml, truth.csv, node<id>.csv, metrics.json, run.json"
+              + (f", {', '.join(p.name for p in pngs)}" if pngs else "")
+              + f" (mpf-fleet report {args.out} / plot {args.out} read it)")
     healthy = metrics["setpoints_nan"] == 0 and metrics["setpoints_out_of_limits"] == 0
     return 0 if healthy else 1
 
@@ -501,6 +534,14 @@ def _simulation_commands(sub) -> None:
     s.add_argument("--json", metavar="FILE", help="write the metrics as JSON to FILE")
     s.add_argument("--noise-free", action="store_true",
                    help="no noise on target fixes and no message loss (currents and lags stay)")
+    s.add_argument("--true-target", action="store_true",
+                   help="feed every controller the TRUE target state (pose, velocity, yaw rate) instead of its "
+                        "estimate: the error left is the control's, the rest of a normal run's the estimate's "
+                        "(the metrics say \"target_input\": \"truth\")")
+    s.add_argument("--out", metavar="DIR", help="also write a run directory as `mpf-fleet run` does: plots, "
+                                                "truth.csv, node<id>.csv, metrics.json, run.json, fleet.toml "
+                                                "(`mpf-fleet report DIR` and `plot DIR` read it)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar (shown on a terminal only)")
     s.set_defaults(func=cmd_sim)
     pp = sub.add_parser("paper", help="reproduce the paper's experiments over many seeds and check its claims")
     pp.add_argument("--seeds", type=_seed, default=10, help="seeds 1..N (default 10)")
