@@ -3,6 +3,7 @@
     mpf-sitl [--count N] [--sysid S] [--port P] [--out HOST:PORT ...] [--speedup X]
              [--home LAT,LON,ALT,HDG] [--spacing M] [--frame boat|rover]
              [--target] [--target-sysid ID] [--target-port P] [--target-noise M]
+             [--target-reports velocity,yaw_rate] [--n2k-interface IFACE [--n2k-channel CH]]
              [--key PASSPHRASE] [--gps-delay S] [--current SPEED,DIR_DEG] [--duration S]
 
 Vehicle ``k`` (0-based) has system id ``S + k`` and listens on UDP port
@@ -41,7 +42,15 @@ from .params import Params
 from .rover import RoverVehicle, StartPose
 from .server import Endpoint, SitlServer, signing_key
 from .target import CircleTarget
-from .target_link import TargetBroadcaster
+from .target_link import REPORTS, ReportSpec, TargetBroadcaster
+
+
+def _reports(text: str) -> ReportSpec:
+    try:
+        return ReportSpec(tuple(r.strip() for r in text.split(",") if r.strip()))
+    except ConfigError:
+        raise argparse.ArgumentTypeError(f"a comma-separated list of {', '.join(REPORTS)}, "
+                                         f"got {text!r}") from None
 
 
 def _home(text: str):
@@ -86,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target-port", type=_port, default=None, help="default: the port after the last vehicle's")
     p.add_argument("--target-period", type=_positive, default=1.0, metavar="S")
     p.add_argument("--target-noise", type=float, default=0.0, metavar="M", help="1-sigma position noise")
+    p.add_argument("--target-reports", type=_reports, default=ReportSpec(), metavar="velocity,yaw_rate",
+                   help="what the target reports besides its pose, with a GNSS's and a MEMS gyro's noise "
+                        "(default: its pose only; sitl/target_link.py)")
     p.add_argument("--n2k-interface", metavar="IFACE",
                    help="also publish the target as NMEA 2000 PGNs on a python-can bus "
                         "(virtual, udp_multicast, socketcan)")
@@ -119,7 +131,8 @@ def build_endpoints(args) -> list[Endpoint]:
     if args.target:
         tport = args.target_port if args.target_port is not None else (0 if args.port == 0 else args.port + args.count)
         tgt = TargetBroadcaster(args.target_sysid, (lat0, lon0, alt0), CircleTarget(center_ned_m=(0.0, 60.0)),
-                                period_s=args.target_period, pos_noise_m=args.target_noise)
+                                period_s=args.target_period, pos_noise_m=args.target_noise,
+                                reports=args.target_reports)
         eps.append(Endpoint(tgt, tgt.sysid, tport, args.bind, tuple(args.out), key))
     return eps
 

@@ -119,12 +119,8 @@ class ReportedFix:
 
     def estimator_kwargs(self) -> dict:
         """The reported fields as :meth:`TargetEstimator.update` keywords: only those reported."""
-        out = {}
-        if self.vel_ned_ms is not None:
-            out["vel_ned_ms"] = self.vel_ned_ms
-        if self.yaw_rate_rads is not None:
-            out["yaw_rate_rads"] = self.yaw_rate_rads
-        return out
+        values = {"velocity": self.vel_ned_ms, "yaw_rate": self.yaw_rate_rads}
+        return {ESTIMATOR_KEYWORDS[r]: v for r, v in values.items() if v is not None}
 
 
 def reported_fix(t: float, truth: TargetTruth, pos_ned_m, yaw_rad: float, spec: ReportSpec,

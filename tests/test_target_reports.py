@@ -393,3 +393,15 @@ def test_a_stationary_target_reports_zero_velocity_plus_noise():
     tb = TargetBroadcaster(sysid=100, origin=HOME, model=StationaryTarget(), reports=ReportSpec(("velocity",), 0.0))
     ft = _of(_wire(tb, 3.0), "FOLLOW_TARGET")
     assert all(m.est_capabilities & 0b10 and m.vel[:2] == [0.0, 0.0] for m in ft)
+
+
+def test_mpf_sitl_target_reports_what_it_is_told():
+    from sitl.cli import build_endpoints, build_parser
+
+    def target(*argv):
+        return build_endpoints(build_parser().parse_args(["--target", "--port", "0", *argv]))[-1].entity
+
+    assert target().reports == ReportSpec(())
+    assert target("--target-reports", "yaw_rate, velocity").reports.names == ("yaw_rate", "velocity")
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--target-reports", "heading"])
