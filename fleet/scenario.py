@@ -16,7 +16,8 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
     control_rate_hz = 10.0       physics_rate_hz = 20.0     transient_s = 300.0
     dim = 2
     [origin]        lat_deg, lon_deg, alt_m           shared geodetic origin of the NED frame
-    [target]        type = "circle" | "straight" | "stationary", ... (sitl.target), or "external"
+    [target]        type = "circle" | "straight" | "stationary" | "track", ... (sitl.target, sitl.track:
+                    a recorded track, its file relative to this file), or "external"
                     (a real target: no model, MAVLink / NMEA 2000 only); and how nodes hear it:
                     sysid = 100, connection = "udpin:0.0.0.0:14600" (optional, else the vehicle's
                     link), source = "mavlink" | "nmea2000", n2k_interface, n2k_channel
@@ -258,11 +259,12 @@ def _timing(d: dict, control_rate_hz: float) -> dict:
     return dict(duration_s=duration, physics_rate_hz=physics_rate, transient_s=transient, seed=seed, speedup=speedup)
 
 
-def _target_model(d: dict) -> tuple:
+def _target_model(d: dict, origin_lla: tuple | None) -> tuple:
     """The target's model table (its ``[target]`` less how the nodes hear it) and the model; None for
-    ``type = "external"``, a real target."""
+    ``type = "external"``, a real target. A recorded track's lat/lon map into NED at ``[origin]``."""
     spec = {k: v for k, v in d.get("target", {"type": "circle"}).items() if k not in TARGET_LINK_KEYS}
-    return spec, None if spec.get("type") == "external" else target_from_config(spec, where="target")
+    return spec, None if spec.get("type") == "external" else target_from_config(spec, where="target",
+                                                                                 origin=origin_lla)
 
 
 def _links(d: dict, nodes: FleetNodes) -> tuple:
@@ -282,7 +284,7 @@ def scenario_from_dict(d: dict) -> Scenario:
     description = d.get("description", "")
     if not isinstance(description, str):
         raise ConfigError(f"description: expected a string, got {description!r}")
-    target_spec, target = _target_model(d)
+    target_spec, target = _target_model(d, nodes.origin_lla)
     fixes, communication = _links(d, nodes)
     current_spec, current, rate_dist = _environment(d)
     return Scenario(

@@ -97,13 +97,15 @@ def read_fleet_file(name_or_path: str, _seen: tuple = ()) -> dict:
     if name_or_path in BUILTIN:
         text = resources.files("mpf_outer").joinpath("scenarios", f"{name_or_path}.toml").read_text()
         base_dir = None
+        files_dir = FsPath(str(resources.files("mpf_outer").joinpath("scenarios")))
     else:
         p = FsPath(name_or_path)
         if not p.is_file():
             raise ConfigError(f"scenario {name_or_path!r}: no such file, and not a built-in ({', '.join(BUILTIN)})")
         text = p.read_text()
-        base_dir = p.parent
+        base_dir = files_dir = p.parent
     d = _read_toml(text, name_or_path)
+    _absolute_target_file(d, files_dir)
     parent = d.pop("extends", None)
     if parent is not None:
         if not isinstance(parent, str):
@@ -114,6 +116,16 @@ def read_fleet_file(name_or_path: str, _seen: tuple = ()) -> dict:
     if not _seen:
         d.setdefault("name", FsPath(name_or_path).stem)
     return d
+
+
+def _absolute_target_file(d: dict, files_dir: FsPath) -> None:
+    """A ``[target] file`` (a recorded track) is relative to the fleet file that names it (a built-in's
+    to ``mpf_outer/scenarios/``): made absolute here, before ``extends`` merges, so that the fleet file
+    a run writes elsewhere (its run directory's) still finds it."""
+    tgt = d.get("target")
+    if isinstance(tgt, dict) and isinstance(tgt.get("file"), str) and tgt["file"]:
+        f = FsPath(tgt["file"]).expanduser()
+        tgt["file"] = str(f if f.is_absolute() else (files_dir / f).resolve())
 
 
 def number(d: dict, key: str, default, where: str, *, positive=False, integer=False):

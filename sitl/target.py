@@ -507,7 +507,7 @@ def target_from_config(spec: Mapping[str, Any], *, where: str = "target", origin
     if kind == "straight":
         return _straight_from_config(spec, where)
     if kind == "track":
-        from .track import track_from_config   # sitl.track builds on this module's TargetTruth
+        from .track import track_from_config  # (here: sitl.track builds on this module's TargetTruth)
 
         return track_from_config(spec, where=where, origin=origin, base_dir=base_dir)
     cfg_keys(spec, {"type", "position_m", "heading_deg"}, where)
