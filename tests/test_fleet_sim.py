@@ -20,7 +20,7 @@ SCHEMA_VEHICLE = {"mpf_error_rms_m", "mpf_error_p95_m", "mpf_error_max_m", "yaw_
                   "saturated_fraction"}
 
 
-@pytest.mark.parametrize("name", BUILTIN)
+@pytest.mark.parametrize("name", [n for n in BUILTIN if n.startswith("paper-")])
 def test_builtins_carry_the_paper_values(name):
     sc = load_scenario(name)
     assert sc.duration_s == 900.0 and sc.control_rate_hz == 10.0

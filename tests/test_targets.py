@@ -517,3 +517,125 @@ def test_a_fleet_files_track_is_found_beside_it_and_made_absolute(tmp_path, monk
     child = tmp_path / "child.toml"                 # a file extending that one keeps its parent's track
     child.write_text('extends = "fleet/mission.toml"\nduration_s = 60.0\n')
     assert load_scenario(str(child)).target.track.source == str(csv_path.resolve())
+
+
+def test_the_run_directorys_fleet_file_still_finds_the_track(tmp_path):
+    """fleet.launch writes the resolved fleet file into the run directory, where the SITL and the nodes
+    read it: the track's path in it is absolute."""
+    import tomli_w
+
+    from fleet.launch import resolved_fleet
+    from fleet.scenario import load_scenario
+
+    sc = load_scenario("track-example")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "fleet.toml").write_text(tomli_w.dumps(resolved_fleet(sc, 15000, 15100, 60.0)))
+    again = load_scenario(str(run_dir / "fleet.toml"))
+    assert again.target.track.source == str(SCENARIOS / "track-example.csv")
+    assert again.target.initial().pos_ned_m == pytest.approx(sc.target.initial().pos_ned_m)
+
+
+def test_a_bad_track_stops_the_fleet_file_from_loading(tmp_path):
+    from fleet.scenario import load_scenario
+
+    (tmp_path / "bad.csv").write_text("t_s,lat_deg,lon_deg\n0,41,-8\n1,41.0001,x\n")
+    (tmp_path / "m.toml").write_text('extends = "track-example"\n[target]\ntype = "track"\nfile = "bad.csv"\n')
+    with pytest.raises(ConfigError, match=r"bad\.csv: line 3, column 3 \(lon_deg\): expected a number, got 'x'"):
+        load_scenario(str(tmp_path / "m.toml"))
+
+
+def test_the_sitl_broadcasts_a_replayed_target_on_mavlink_and_nmea2000():
+    """The SITL's target (fleet.loopback.sitl_endpoints) replaying track-example: its GLOBAL_POSITION_INT
+    and FOLLOW_TARGET carry the track, and its fixes go out on NMEA 2000 and decode back to it."""
+    import uuid
+
+    import can
+
+    from fleet.loopback import sitl_endpoints
+    from fleet.scenario import load_scenario
+    from mpf_outer.nmea2000 import TargetFixDecoder
+    from sitl.nmea2000 import Nmea2000Publisher
+    from sitl.target_link import TargetBroadcaster
+
+    sc = load_scenario("track-example").with_overrides(noise_free=True)
+    tgt = next(ep.entity for ep in sitl_endpoints(sc) if isinstance(ep.entity, TargetBroadcaster))
+    channel = f"targets-test-{uuid.uuid4().hex}"
+    dec = TargetFixDecoder(source_address=35)
+    fixes = []
+    with can.Bus(interface="virtual", channel=channel) as rx, \
+            Nmea2000Publisher("virtual", channel, source_address=35) as pub:
+        for t in np.arange(0.0, 600.5, 0.5):
+            tgt.advance(float(t))
+            for fix in tgt.pop_fixes():
+                pub.publish(fix, tgt.origin)
+                while (frame := rx.recv(timeout=0.5)) is not None:
+                    got = dec.feed(frame, fix.t)
+                    if got is not None:
+                        fixes.append((fix.t, got))
+                        break
+            msgs = tgt.pop_outgoing()
+            for m in msgs:
+                if m.get_type() == "GLOBAL_POSITION_INT":
+                    truth = sc.target.truth_at(m.time_boot_ms / 1000.0)
+                    assert ned(m.lat * 1e-7, m.lon * 1e-7) == pytest.approx(truth.pos_ned_m, abs=0.02)
+                    assert [m.vx / 100, m.vy / 100] == pytest.approx(truth.vel_ned_ms, abs=0.006)
+                    assert m.hdg / 100 == pytest.approx(math.degrees(truth.yaw_rad) % 360, abs=0.006)
+    assert len(fixes) == 601
+    for t, fix in fixes[::50]:
+        truth = sc.target.truth_at(t)
+        assert ned(fix.lat_deg, fix.lon_deg) == pytest.approx(truth.pos_ned_m, abs=0.02)
+        assert fix.sog_ms == pytest.approx(np.linalg.norm(truth.vel_ned_ms), abs=0.01)
+        assert fix.yaw_rate_rads == pytest.approx(truth.yaw_rate_rads, abs=1e-4)
+
+
+# --------------------------------------------------------------------------- the built-in scenarios
+
+
+def _speeds_and_rates(sc, dt=0.5):
+    truths = run(sc.target, dt, sc.duration_s)
+    return (np.array([s.t for s in truths]), np.array([np.linalg.norm(s.vel_ned_ms) for s in truths]),
+            np.array([s.yaw_rate_rads for s in truths]))
+
+
+@pytest.mark.parametrize("name", ["survey-zigzag", "stop-and-go", "track-example"])
+def test_the_target_scenarios_load_with_the_paper_dob3_fleet_and_sea(name):
+    from fleet.scenario import BUILTIN, load_scenario
+
+    assert name in BUILTIN
+    sc = load_scenario(name)
+    dob3 = load_scenario("paper-dob3")
+    assert sc.fixes == dob3.fixes and (sc.fixes.pos_noise_m, sc.fixes.heading_noise_deg) == (1.0, 1.0)
+    assert sc.current_spec == dob3.current_spec == {"type": "constant", "speed_ms": 0.25, "direction_deg": 45.0}
+    assert sc.origin == dob3.origin and sc.communication == dob3.communication
+    for v, w in zip(sc.vehicles, dob3.vehicles):
+        assert v.path_spec == w.path_spec and v.model == w.model
+        assert v.controller == w.controller.__class__(**{**vars(w.controller), "vd_ms": 0.4})
+    _, speed, rate = _speeds_and_rates(sc)
+    lim = sc.vehicles[0].controller.limits.speed_max_ms
+    assert speed.max() + 0.4 + 0.25 < lim                     # the followers can keep up (see survey-zigzag.toml)
+    assert np.degrees(np.abs(rate).max()) >= 3.0 - 1e-9      # turns at 3 deg/s or faster
+    assert np.abs(np.diff(rate)).max() / 0.5 <= math.radians(1.0) + 1e-9   # with a finite yaw acceleration
+
+
+def test_survey_zigzag_turns_right_angles_between_its_lines():
+    from fleet.scenario import load_scenario
+
+    sc = load_scenario("survey-zigzag")
+    assert sc.target.speeds == () and sc.target.speed_ms == 1.0
+    assert [round(math.degrees(a)) for _, _, a in sc.target.turns] == [90, 90, -90, -90] * 2
+    assert all(d == pytest.approx(33.0) for _, d, _ in sc.target.turns)
+    legs = [b[0] - (a[0] + a[1]) for a, b in zip(sc.target.turns, sc.target.turns[1:])]
+    assert legs == pytest.approx([60.0, 200.0] * 3 + [60.0])
+
+
+def test_stop_and_go_stops_twice_for_60_s():
+    from fleet.scenario import load_scenario
+
+    sc = load_scenario("stop-and-go")
+    t, speed, _ = _speeds_and_rates(sc, dt=0.1)
+    stopped = speed == 0.0
+    starts = t[1:][stopped[1:] & ~stopped[:-1]]
+    ends = t[1:][~stopped[1:] & stopped[:-1]]
+    assert ends - starts == pytest.approx([60.0, 60.0], abs=0.11)
+    assert np.abs(np.diff(speed)).max() / 0.1 <= 0.1 + 1e-9  # at 0.1 m/s^2
