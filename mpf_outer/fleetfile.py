@@ -26,7 +26,8 @@ The node's part of a fleet file (every table optional except ``[[vehicles]]``)::
 
 ``extends`` starts from a built-in scenario or another file and deep-merges this
 one over it (tables key by key, a table whose ``type`` changes whole, arrays such
-as ``vehicles`` replace). Every value is validated when the file is read: each
+as ``vehicles`` replace). Paths in a file (``extends``, a recorded track's ``[target]
+file``) are relative to that file; the track's is made absolute as it is read. Every value is validated when the file is read: each
 vehicle's path, controller and NodeConfig (its system id, neighbours, profile and
 the ``[node]`` table), the estimator and the target link are built then, so a bad
 value fails here, not inside a node started later, and an error names the field:

@@ -5,6 +5,7 @@ acceleration and its turns with a finite yaw acceleration, exact under any step;
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -349,7 +350,7 @@ def test_track_config_errors_name_the_field(tmp_path, spec, message):
 
 # --------------------------------------------------------------------------- tracks: replay
 
-SCENARIOS = __import__("pathlib").Path(__file__).resolve().parent.parent / "mpf_outer" / "scenarios"
+SCENARIOS = Path(__file__).resolve().parent.parent / "mpf_outer" / "scenarios"
 
 
 def shipped(**kw):
