@@ -26,7 +26,8 @@ The node's part of a fleet file (every table optional except ``[[vehicles]]``)::
 
 ``extends`` starts from a built-in scenario or another file and deep-merges this
 one over it (tables key by key, a table whose ``type`` changes whole, arrays such
-as ``vehicles`` replace). Every value is validated when the file is read: each
+as ``vehicles`` replace). Paths in a file (``extends``, a recorded track's ``[target]
+file``) are relative to that file; the track's is made absolute as it is read. Every value is validated when the file is read: each
 vehicle's path, controller and NodeConfig (its system id, neighbours, profile and
 the ``[node]`` table), the estimator and the target link are built then, so a bad
 value fails here, not inside a node started later, and an error names the field:
@@ -52,7 +53,8 @@ from .node import NODE_KEYS, NodeConfig, NodeCore
 from .paths import Path, path_from_config
 from .profiles import PROFILES
 
-BUILTIN = ("paper-exp1", "paper-exp2", "paper-exp3", "paper-dob3")
+BUILTIN = ("paper-exp1", "paper-exp2", "paper-exp3", "paper-dob3",
+           "survey-zigzag", "stop-and-go", "track-example")
 
 TOP_KEYS = {                     # every top-level key of a fleet file (the simulation's are fleet.scenario's)
     "name", "description", "extends", "duration_s", "seed", "control_rate_hz", "physics_rate_hz",
@@ -97,13 +99,15 @@ def read_fleet_file(name_or_path: str, _seen: tuple = ()) -> dict:
     if name_or_path in BUILTIN:
         text = resources.files("mpf_outer").joinpath("scenarios", f"{name_or_path}.toml").read_text()
         base_dir = None
+        files_dir = FsPath(str(resources.files("mpf_outer").joinpath("scenarios")))
     else:
         p = FsPath(name_or_path)
         if not p.is_file():
             raise ConfigError(f"scenario {name_or_path!r}: no such file, and not a built-in ({', '.join(BUILTIN)})")
         text = p.read_text()
-        base_dir = p.parent
+        base_dir = files_dir = p.parent
     d = _read_toml(text, name_or_path)
+    _absolute_target_file(d, files_dir)
     parent = d.pop("extends", None)
     if parent is not None:
         if not isinstance(parent, str):
@@ -114,6 +118,16 @@ def read_fleet_file(name_or_path: str, _seen: tuple = ()) -> dict:
     if not _seen:
         d.setdefault("name", FsPath(name_or_path).stem)
     return d
+
+
+def _absolute_target_file(d: dict, files_dir: FsPath) -> None:
+    """A ``[target] file`` (a recorded track) is relative to the fleet file that names it (a built-in's
+    to ``mpf_outer/scenarios/``): made absolute here, before ``extends`` merges, so that the fleet file
+    a run writes elsewhere (its run directory's) still finds it."""
+    tgt = d.get("target")
+    if isinstance(tgt, dict) and isinstance(tgt.get("file"), str) and tgt["file"]:
+        f = FsPath(tgt["file"]).expanduser()
+        tgt["file"] = str(f if f.is_absolute() else (files_dir / f).resolve())
 
 
 def number(d: dict, key: str, default, where: str, *, positive=False, integer=False):
