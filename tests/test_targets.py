@@ -559,9 +559,13 @@ def test_the_sitl_broadcasts_a_replayed_target_on_mavlink_and_nmea2000():
     from sitl.nmea2000 import Nmea2000Publisher
     from sitl.target_link import TargetBroadcaster
 
-    sc = load_scenario("track-example").with_overrides(noise_free=True)
+    # reporting its velocity and rate of turn too (noise-free), so that GLOBAL_POSITION_INT and
+    # 129026 / 127251 are sent: a pose-only target sends neither
+    sc = load_scenario("track-example").with_overrides(
+        noise_free=True, patch={"target_fixes": {"reports": ["velocity", "yaw_rate"]}})
     tgt = next(ep.entity for ep in sitl_endpoints(sc) if isinstance(ep.entity, TargetBroadcaster))
     channel = f"targets-test-{uuid.uuid4().hex}"
+    n_gpi = 0
     dec = TargetFixDecoder(source_address=35)
     fixes = []
     with can.Bus(interface="virtual", channel=channel) as rx, \
@@ -578,11 +582,12 @@ def test_the_sitl_broadcasts_a_replayed_target_on_mavlink_and_nmea2000():
             msgs = tgt.pop_outgoing()
             for m in msgs:
                 if m.get_type() == "GLOBAL_POSITION_INT":
+                    n_gpi += 1
                     truth = sc.target.truth_at(m.time_boot_ms / 1000.0)
                     assert ned(m.lat * 1e-7, m.lon * 1e-7) == pytest.approx(truth.pos_ned_m, abs=0.02)
                     assert [m.vx / 100, m.vy / 100] == pytest.approx(truth.vel_ned_ms, abs=0.006)
                     assert m.hdg / 100 == pytest.approx(math.degrees(truth.yaw_rad) % 360, abs=0.006)
-    assert len(fixes) == 601
+    assert len(fixes) == 601 and n_gpi == 601
     for t, fix in fixes[::50]:
         truth = sc.target.truth_at(t)
         assert ned(fix.lat_deg, fix.lon_deg) == pytest.approx(truth.pos_ned_m, abs=0.02)
