@@ -8,6 +8,9 @@ the MAVLink fleet (statistics over ``t >= transient_s``):
   chattering measure;
 * ``saturated_fraction``: share of control steps where the law's output was
   clamped or overridden by the turning manoeuvre;
+* ``min_target_distance_m``: the vehicle's closest approach to the target over the
+  whole run (the transient too: a vehicle that cuts across the target's bow on
+  its way in counts);
 * ``gamma_disagreement_p95_m``: 95th percentile over time of
   max_i gamma_i - min_i gamma_i (wrapped for closed paths of one period);
 * ``target_velocity_error_rms_ms``: the estimators' velocity against the truth
@@ -65,6 +68,7 @@ def compute_metrics(result: SimResult) -> dict:
             "mpf_error_max_m": _f(e.max()),
             "yaw_rate_total_variation_rads": _f(np.abs(np.diff(r)).sum() / window_s),
             "saturated_fraction": _f(tr.saturated[win, i].mean()),
+            "min_target_distance_m": _f(np.hypot(*(tr.pos_ned_m[:, i, :2] - tr.target_pos_ned_m).T).min()),
         }
     spread = gamma_spread(tr.gamma_m[win], common_period(result))
     vel_err = tr.target_vel_err_ms[win]
