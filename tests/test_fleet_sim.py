@@ -17,6 +17,7 @@ from mpf_outer.errors import ConfigError
 SCHEMA_TOP = {"scenario", "seed", "duration_s", "transient_s", "vehicles", "gamma_disagreement_p95_m",
               "target_velocity_error_rms_ms", "setpoints", "setpoints_out_of_limits", "setpoints_nan", "wall_s"}
 SCHEMA_VEHICLE = {"mpf_error_rms_m", "mpf_error_p95_m", "mpf_error_max_m", "yaw_rate_total_variation_rads",
+                  "min_target_distance_m",
                   "saturated_fraction"}
 
 
