@@ -1,4 +1,4 @@
-"""Planar target estimator: the target's pose and velocities from ~1 Hz pose fixes.
+"""Planar target estimator: the target's pose and velocities from ~1 Hz fixes.
 
 The laws (10) and (17) use the target pose {p_t, R_t} and estimates of its
 velocities v_hat_t, w_hat_t (Remark 3.3: the estimation errors act as extra
@@ -43,15 +43,46 @@ weighted sums know nothing of angles, so the models' yaws are unwrapped around
 the first model's before every mixing and wrapped after. Between fixes the
 output is sum_j mu_j f_j(x_j, t - t_fix) with the posterior mode probabilities.
 
+Measurements. A fix is the pose (position, optional heading) plus every other kinematic
+field the target reports, each with its own 1-sigma (``*_noise_*``), stacked into one
+linear measurement z = H x + v, R block-diagonal, rows in this order when present::
+
+    position     [p_n, p_e]        pos_noise_m per axis       every fix
+    heading      psi               heading_noise_rad          wrapped residual
+    velocity     [v_n, v_e]        vel_noise_ms per axis      GLOBAL_POSITION_INT vx/vy, FOLLOW_TARGET vel
+    yaw rate     r                 yaw_rate_noise_rads        FOLLOW_TARGET rates, ATTITUDE yawspeed,
+                                                              NMEA 2000 127251 rate of turn
+    COG/SOG      sog [cos cog, sin cog]  R rotated along the course: NMEA 2000 129026, GPS_RAW_INT
+                 along-course sigma sog_noise_ms,
+                 cross-course sigma sqrt(sog_noise_ms^2 + (sog cog_noise_rad)^2)
+
+COG is meaningless at low speed: as a velocity with the cross-course sigma growing with
+SOG, at speed the course pins the direction while at SOG -> 0 R tends to sog_noise^2 I
+and the pair only says "speed about 0" (the sog_noise term keeps the cross-course sigma
+from going to zero with the speed, which would claim a perfect velocity in a random
+direction). COG and SOG are one measurement: either one alone is dropped. The velocity
+is ground velocity (the state's v), the heading the bow's: a crab angle stays a crab
+angle. A caller that has the same GNSS velocity as both vx/vy and COG/SOG passes one.
+
+A reported field that is not a finite number of the right shape or is out of range
+(|v| > 30 m/s, |r| > 2 rad/s, SOG outside [0, 30] m/s, COG outside [-2 pi, 2 pi]) is
+dropped and counted in ``stats.fields_invalid`` (one per field), and the rest of the fix
+is used. A fix with only a pose takes exactly the path it took before the fields existed.
+:meth:`TargetEstimator.update_kinematics` takes a message without a position (ATTITUDE's
+heading and yawspeed, a rate-of-turn or COG/SOG PGN): it is gated and applied like a fix,
+but never starts a track or keeps the estimate valid (that needs position fixes).
+
 Fix handling (:meth:`TargetEstimator.update`):
 
 - non-finite or malformed input (NaN/inf/None, wrong shape, a position more
   than 10 000 km from the origin, a NaN heading): dropped,
   ``stats.fixes_invalid``; never raises, never touches the filter;
-- not newer than the newest fix already handled (out of order, duplicate):
+- not newer than the newest fix already handled (out of order, duplicate), or
+  older than the filter (an ``update_kinematics`` came after it):
   dropped, ``stats.fixes_stale``;
 - innovation outside the chi-square gate (Mahalanobis distance at the
-  probability of a +-``gate_sigma`` 1-D interval, for the fix's 2 or 3 dof;
+  probability of a +-``gate_sigma`` 1-D interval, for the fix's dof, 2 to 8:
+  the whole measurement, fields included;
   with the IMM a fix is accepted if any one model's prediction passes, so a
   manoeuvre's first fixes reach the manoeuvre model):
   dropped, ``stats.fixes_rejected``; the filter is left exactly as it was.
@@ -60,7 +91,8 @@ Fix handling (:meth:`TargetEstimator.update`):
   fixes (``stats.resets``), so the estimate is valid again at once;
 - otherwise predict to ``t_fix`` and update (Joseph form), ``stats.fixes_applied``.
 
-Every call lands in exactly one counter (a re-initialising fix counts as applied).
+Every call lands in exactly one ``fixes_*`` counter (a re-initialising fix counts as
+applied; ``update_kinematics`` without a track counts as ``fixes_untracked``).
 
 Initialisation: position and heading from the first fix, velocity 0 with
 sigma ``init_speed_sigma_ms`` and yaw rate 0 with sigma ``init_yaw_rate_sigma_rads``;
@@ -91,6 +123,19 @@ field                      default          why
 =========================  ===============  ==============================================
 pos_noise_m                1.0 m            the scenarios' fix noise (1-sigma per axis)
 heading_noise_rad          1 deg            the scenarios' fix noise (1-sigma)
+vel_noise_ms               0.1 m/s          a small vessel's single-frequency GNSS
+                                            receiver (u-blox M8/M9 class: 0.05 m/s
+                                            speed accuracy in open sky), doubled for
+                                            multipath and the antenna's motion on a
+                                            rolling hull
+yaw_rate_noise_rads        0.5 deg/s        a MEMS rate gyro (the target's autopilot or
+                                            a heading sensor's rate of turn): 0.1-0.5
+                                            deg/s of bias and vibration; the top of the
+                                            range, as a bias is not white
+sog_noise_ms               0.1 m/s          the same GNSS velocity as vel_noise_ms
+cog_noise_rad              2 deg            the same receiver's course at a survey
+                                            speed (0.05 m/s / 1.5 m/s); with the
+                                            cross-course sog_noise_ms floor above
 accel_psd                  1e-8 m^2/s^3     quiet model: a steady turn, predicted exactly
 yaw_accel_psd              1e-11 rad^2/s^3  quiet model, idem
 model                      "imm"            meets the paper figures like "ct" with the
@@ -130,6 +175,7 @@ __all__ = [
     "EstimatorStats",
     "TargetEstimate",
     "TargetEstimator",
+    "cogsog_velocity",
     "continuous_jacobian",
     "discrete_process_noise",
     "predict_mean",
@@ -140,11 +186,15 @@ DIM_X = 6
 IX_N, IX_E, IX_YAW, IX_VN, IX_VE, IX_R = range(DIM_X)
 MODELS = ("ct", "cv", "imm")
 
-# measurement matrices: position + heading, position only (z = H x)
+# measurement matrices: position + heading, position only (z = H x); rows of the identity
 _H3 = np.eye(3, DIM_X)
 _H2 = np.eye(2, DIM_X)
+_EYE = np.eye(DIM_X)
 # a fix farther than this from the NED origin is corrupt, not a target (10 000 km)
 _POS_LIMIT_M = 1e7
+# reported fields beyond these are corrupt: 30 m/s (58 kn) and 2 rad/s (115 deg/s)
+_VEL_LIMIT_MS = 30.0
+_RATE_LIMIT_RADS = 2.0
 
 
 @dataclass(frozen=True)
@@ -153,6 +203,11 @@ class EstimatorConfig:
 
     pos_noise_m: float = 1.0  # fix position 1-sigma per axis (R)
     heading_noise_rad: float = math.radians(1.0)  # fix heading 1-sigma (R)
+    # Reported kinematic fields, 1-sigma each (R); the sources are in the module table.
+    vel_noise_ms: float = 0.1  # NED velocity, per axis
+    yaw_rate_noise_rads: float = math.radians(0.5)  # yaw rate / rate of turn
+    sog_noise_ms: float = 0.1  # speed over ground
+    cog_noise_rad: float = math.radians(2.0)  # course over ground, at speed
     # Continuous-time PSDs of the white NED acceleration (m^2/s^3, per axis) and
     # yaw acceleration (rad^2/s^3) of the single model, or of the IMM's quiet
     # model: a steady turn at constant speed, which CT predicts exactly, so the
@@ -229,6 +284,11 @@ class EstimatorStats:
     fixes_rejected: int = 0
     fixes_invalid: int = 0
     resets: int = 0  # re-initialisations after consecutive rejections or long gaps, and reset() calls
+    # reported kinematic fields dropped (NaN/inf, out of range, wrong shape, COG without SOG
+    # or SOG without COG), one per field; the rest of the call is still used
+    fields_invalid: int = 0
+    # update_kinematics with no track to update (no position fix yet, or none for reinit_gap_s)
+    fixes_untracked: int = 0
 
 
 # ---------------------------------------------------------------------------
@@ -316,12 +376,111 @@ def discrete_process_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarr
     return 0.5 * (Q + Q.T)
 
 
-def _residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
-    """y = z - h(x) with the heading component wrapped to [-pi, pi)."""
-    y = z - hx
-    if y.shape[0] > IX_YAW:
-        y[IX_YAW] = wrap_pi(float(y[IX_YAW]))
-    return y
+# ---------------------------------------------------------------------------
+# measurements
+
+
+class _Measurement:
+    """One call's measurement z = H x + v, v ~ N(0, R), linear in the state.
+
+    Rows in this order, each present only if reported: position (2), heading (1),
+    NED velocity (2), yaw rate (1), the velocity of a COG/SOG pair (2).
+    ``yaw_row`` is the heading's row, whose residual is wrapped; ``n_pose`` the
+    number of position and heading rows ahead of the kinematic ones.
+    """
+
+    __slots__ = ("z", "H", "R", "yaw_row", "n_pose")
+
+    def __init__(self, z, H, R, yaw_row, n_pose):
+        self.z, self.H, self.R, self.yaw_row, self.n_pose = z, H, R, yaw_row, n_pose
+
+    def residual(self, z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+        """y = z - h(x) with the heading component wrapped to [-pi, pi)."""
+        y = z - hx
+        if self.yaw_row is not None:
+            y[self.yaw_row] = wrap_pi(float(y[self.yaw_row]))
+        return y
+
+
+class _Fields:
+    """The valid reported kinematic fields of one call (None where absent or dropped)."""
+
+    __slots__ = ("vel", "rate", "cogsog")
+
+    def __init__(self, vel, rate, cogsog):
+        self.vel, self.rate, self.cogsog = vel, rate, cogsog
+
+    def __bool__(self) -> bool:
+        return self.vel is not None or self.rate is not None or self.cogsog is not None
+
+
+def _number(value, lo: float, hi: float) -> float | None:
+    """float(value) if it is a finite number in [lo, hi], else None."""
+    if isinstance(value, (bool, str, bytes)):
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if lo <= v <= hi else None  # (NaN fails the comparison)
+
+
+def _velocity(value) -> np.ndarray | None:
+    """The (north, east) of a 2- or 3-component NED velocity (down ignored), if finite and < 30 m/s."""
+    if isinstance(value, (str, bytes)):
+        return None
+    try:
+        v = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    if v.shape not in ((2,), (3,)) or not np.all(np.isfinite(v)) or math.hypot(v[0], v[1]) > _VEL_LIMIT_MS:
+        return None
+    return v[:2].copy()
+
+
+def _parse_fields(vel_ned_ms=None, yaw_rate_rads=None, sog_ms=None, cog_rad=None) -> tuple[_Fields | None, int]:
+    """The usable reported fields and the number dropped (see ``EstimatorStats.fields_invalid``).
+
+    Dropped: a velocity that is not 2 or 3 finite components or faster than 30 m/s; a yaw rate
+    that is not finite or beyond 2 rad/s; a SOG not in [0, 30] m/s; a COG not in [-2 pi, 2 pi];
+    and either of COG/SOG when the other is absent or dropped (the pair is one measurement).
+    """
+    if vel_ned_ms is None and yaw_rate_rads is None and sog_ms is None and cog_rad is None:
+        return None, 0
+    bad = 0
+    vel = rate = cogsog = None
+    if vel_ned_ms is not None:
+        vel = _velocity(vel_ned_ms)
+        bad += vel is None
+    if yaw_rate_rads is not None:
+        rate = _number(yaw_rate_rads, -_RATE_LIMIT_RADS, _RATE_LIMIT_RADS)
+        bad += rate is None
+    if sog_ms is not None or cog_rad is not None:
+        sog = None if sog_ms is None else _number(sog_ms, 0.0, _VEL_LIMIT_MS)
+        cog = None if cog_rad is None else _number(cog_rad, -2.0 * math.pi, 2.0 * math.pi)
+        if sog is not None and cog is not None:
+            cogsog = (sog, cog)
+        else:
+            bad += (sog_ms is not None) + (cog_rad is not None)
+    fields = _Fields(vel, rate, cogsog)
+    return (fields if fields else None), bad
+
+
+def cogsog_velocity(sog_ms: float, cog_rad: float, sog_noise_ms: float, cog_noise_rad: float):
+    """COG/SOG as a NED velocity measurement (z, R), the covariance along and across the course.
+
+    z = sog [cos cog, sin cog];  R = s_a^2 u u' + s_c^2 w w',  u = [cos cog, sin cog],
+    w = [-sin cog, cos cog], with s_a = sog_noise and s_c^2 = sog_noise^2 + (sog cog_noise)^2:
+    at speed the course pins the cross-course velocity to sog * cog_noise; as SOG -> 0 the
+    course says nothing and R -> sog_noise^2 I, "the speed is about 0", all the pair says.
+    """
+    c, s = math.cos(cog_rad), math.sin(cog_rad)
+    var_a = sog_noise_ms * sog_noise_ms
+    var_c = var_a + (sog_ms * cog_noise_rad) ** 2
+    z = np.array((sog_ms * c, sog_ms * s))
+    R = np.array(((var_a * c * c + var_c * s * s, (var_a - var_c) * c * s),
+                  ((var_a - var_c) * c * s, var_a * s * s + var_c * c * c)))
+    return z, R
 
 
 # ---------------------------------------------------------------------------
@@ -329,15 +488,15 @@ def _residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
 
 
 class _MotionEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the closed-form mean flow; set ``dt`` before :meth:`predict`."""
+    """filterpy's EKF with the closed-form mean flow; set ``dt`` before :meth:`predict`, ``meas`` before update."""
 
-    def __init__(self, model: str, accel_psd: float, yaw_accel_psd: float, R3: np.ndarray):
+    def __init__(self, model: str, accel_psd: float, yaw_accel_psd: float):
         super().__init__(dim_x=DIM_X, dim_z=3)
         self.model = model
         self.x = np.zeros(DIM_X)
         self.Qc = np.diag([0.0, 0.0, 0.0, accel_psd, accel_psd, yaw_accel_psd])
-        self.R3, self.R2 = R3, R3[:2, :2]
         self.dt = 0.0
+        self.meas: _Measurement | None = None
 
     def predict_x(self, u=0):
         self.x = np.array(predict_mean(self.x, self.dt, self.model))  # x = f(x, dt), exact
@@ -359,12 +518,12 @@ class _MotionEKF(ExtendedKalmanFilter):
             self._log_likelihood = -0.5 * (float(w @ w) + log_det + len(self.y) * math.log(2.0 * math.pi))
         return self._log_likelihood
 
-    def update(self, z, R=None, HJacobian=None, Hx=None, **_):
-        H = _H3 if len(z) == 3 else _H2
-        if R is None:
-            R = self.R3 if len(z) == 3 else self.R2
+    def update(self, z=None, **_):
+        """The Kalman update with ``self.meas`` (z, H, R); ``z`` is ignored (IMMEstimator passes it)."""
+        m = self.meas
+        H = m.H
         # S = H P H' + R;  K = P H' S^-1;  x = x + K y;  P = (I - K H) P (I - K H)' + K R K'  (Joseph)
-        super().update(z, lambda x: H, lambda x: H @ x, R=R, residual=_residual)
+        super().update(m.z, lambda x: H, lambda x: H @ x, R=m.R, residual=m.residual)
         self.x[IX_YAW] = wrap_pi(float(self.x[IX_YAW]))
 
 
@@ -385,8 +544,9 @@ class TargetEstimator:
         self.config = config
         self.stats = EstimatorStats()
         self._R3 = np.diag([config.pos_noise_m**2, config.pos_noise_m**2, config.heading_noise_rad**2])
-        p_gate = math.erf(config.gate_sigma / math.sqrt(2.0))  # P(|N(0,1)| < gate_sigma)
-        self._gate = {m: float(chi2.ppf(p_gate, m)) for m in (2, 3)}  # d^2 thresholds per dof
+        self._R2 = self._R3[:2, :2]
+        self._p_gate = math.erf(config.gate_sigma / math.sqrt(2.0))  # P(|N(0,1)| < gate_sigma)
+        self._gate = {m: float(chi2.ppf(self._p_gate, m)) for m in (2, 3)}  # d^2 thresholds per dof
         self._clear()
 
     # -- state ---------------------------------------------------------------
@@ -395,10 +555,12 @@ class TargetEstimator:
         self._imm: IMMEstimator | None = None
         self._means: list[tuple[float, ...]] = []  # posterior means as floats, for estimate()
         self._mu: tuple[float, ...] = ()
-        self._t_filter = -math.inf  # time of the posterior = time of the last accepted fix
-        self._t_newest = -math.inf  # newest fix handled (accepted or rejected)
+        self._t_filter = -math.inf  # time of the posterior (the last accepted measurement)
+        self._t_pos = -math.inf  # time of the last accepted position fix
+        self._t_newest = -math.inf  # newest position fix handled (accepted or rejected)
+        self._t_newest_kin = -math.inf  # newest update_kinematics handled
         self._n_since_init = 0
-        self._rejected: list[tuple[float, np.ndarray, float | None]] = []
+        self._rejected: list[tuple[float, np.ndarray, float | None, _Fields | None]] = []
 
     def reset(self) -> None:
         """Forget the track (counters are kept; ``stats.resets`` counts this)."""
@@ -411,52 +573,123 @@ class TargetEstimator:
         return self._n_since_init >= 2
 
     # -- fixes ---------------------------------------------------------------
-    def update(self, t_fix: float, pos_ned_m, yaw_rad: float | None = None) -> bool:
-        """Offer a pose fix taken at ``t_fix``; True if it was applied (see the module docstring)."""
+    def update(
+        self,
+        t_fix: float,
+        pos_ned_m,
+        yaw_rad: float | None = None,
+        *,
+        vel_ned_ms=None,
+        yaw_rate_rads: float | None = None,
+        sog_ms: float | None = None,
+        cog_rad: float | None = None,
+    ) -> bool:
+        """Offer a fix taken at ``t_fix``; True if it was applied (see the module docstring).
+
+        ``pos_ned_m`` (north, east) and the optional heading ``yaw_rad`` are the pose; the
+        keywords are the other kinematic fields the target reports, each a measurement with
+        its own noise (``EstimatorConfig.*_noise_*``); a bad one is dropped and counted in
+        ``stats.fields_invalid`` while the rest of the fix is used.
+        """
         fix = self._parse(t_fix, pos_ned_m, yaw_rad)
         if fix is None:
             self.stats.fixes_invalid += 1
             return False
         t, z, yaw = fix
-        if t <= self._t_newest:
+        if t <= self._t_newest or t < self._t_filter:
             self.stats.fixes_stale += 1
             return False
         self._t_newest = t
-        if not self._filters or t - self._t_filter > self.config.reinit_gap_s:
+        fields, n_bad = _parse_fields(vel_ned_ms, yaw_rate_rads, sog_ms, cog_rad)
+        self.stats.fields_invalid += n_bad
+        if not self._filters or t - self._t_pos > self.config.reinit_gap_s:
             if self._filters:
                 self.stats.resets += 1
-            self._initialise(t, z, yaw)
+            self._initialise(t, z, yaw, fields)
             self.stats.fixes_applied += 1
             return True
         saved = self._snapshot()
         self._predict(t - self._t_filter)
-        if self._gated(z):
-            self._correct(z)
-            self._t_filter = t
+        meas = self._measurement(z, yaw is not None, fields)
+        if self._gated(meas):
+            self._correct(meas)
+            self._t_filter = self._t_pos = t
             self._n_since_init += 1
             self._rejected.clear()
             self._cache()
             self.stats.fixes_applied += 1
             return True
         self._restore(saved)
-        self._rejected.append((t, z, yaw))
+        self._rejected.append((t, z, yaw, fields))
         if len(self._rejected) < self.config.max_consecutive_rejects:
             self.stats.fixes_rejected += 1
             return False
-        # the target really is elsewhere: restart from the last two rejected fixes
+        self._reinitialise_from_rejected()
+        self.stats.fixes_applied += 1
+        return True
+
+    def update_kinematics(
+        self,
+        t: float,
+        *,
+        yaw_rad: float | None = None,
+        vel_ned_ms=None,
+        yaw_rate_rads: float | None = None,
+        sog_ms: float | None = None,
+        cog_rad: float | None = None,
+    ) -> bool:
+        """Offer a message without a position (heading, velocity, rate of turn, COG/SOG) taken at ``t``.
+
+        It updates the track (gated like a fix) but never starts one and never makes the
+        estimate valid for longer: validity and the re-initialisation gap count from the last
+        position fix. Counters: ``fixes_untracked`` when there is no track to update (before
+        the first position fix, or ``reinit_gap_s`` after the last), ``fixes_stale`` when
+        ``t`` is older than the filter or not newer than the last such message, ``fixes_invalid``
+        when nothing usable is left, else ``fixes_applied`` / ``fixes_rejected``.
+        """
+        t = _number(t, -math.inf, math.inf)
+        yaw = None if yaw_rad is None else _number(yaw_rad, -math.inf, math.inf)
+        fields, n_bad = _parse_fields(vel_ned_ms, yaw_rate_rads, sog_ms, cog_rad)
+        n_bad += yaw_rad is not None and yaw is None
+        if t is None or (yaw is None and fields is None):
+            self.stats.fixes_invalid += 1
+            self.stats.fields_invalid += n_bad
+            return False
+        if t < self._t_filter or t <= self._t_newest_kin:
+            self.stats.fixes_stale += 1
+            return False
+        if not self._filters or t - self._t_pos > self.config.reinit_gap_s:
+            self.stats.fixes_untracked += 1
+            return False
+        self.stats.fields_invalid += n_bad
+        self._t_newest_kin = t
+        z = np.array([]) if yaw is None else np.array([wrap_pi(yaw)])
+        meas = self._measurement(z, yaw is not None, fields)
+        saved = self._snapshot()
+        self._predict(t - self._t_filter)
+        if not self._gated(meas):
+            self._restore(saved)
+            self.stats.fixes_rejected += 1
+            return False
+        self._correct(meas)
+        self._t_filter = t
+        self._cache()
+        self.stats.fixes_applied += 1
+        return True
+
+    def _reinitialise_from_rejected(self) -> None:
+        """The target really is elsewhere: restart from the last two rejected fixes."""
         recent = self._rejected[-2:]
         self._rejected.clear()
         self.stats.resets += 1
         self._initialise(*recent[0])
         if len(recent) == 2:
-            t2, z2, yaw2 = recent[1]
+            t2, z2, yaw2, fields2 = recent[1]
             self._predict(t2 - self._t_filter)
-            self._correct(z2)
-            self._t_filter = t2
+            self._correct(self._measurement(z2, yaw2 is not None, fields2))
+            self._t_filter = self._t_pos = t2
             self._n_since_init += 1
             self._cache()
-        self.stats.fixes_applied += 1
-        return True
 
     @staticmethod
     def _parse(t_fix, pos_ned_m, yaw_rad):
@@ -474,16 +707,49 @@ class TargetEstimator:
             return None
         return t, np.array([p[0], p[1], wrap_pi(yaw)]), yaw
 
+    def _measurement(self, z_pose: np.ndarray, has_yaw: bool, fields: _Fields | None) -> _Measurement:
+        """Stack the rows of one call: ``z_pose`` = position (2) and/or heading (1), then ``fields``."""
+        n = len(z_pose)
+        if fields is None and n >= 2:  # a pose fix: the fixed matrices (the path of the paper's target)
+            return _Measurement(z_pose, _H3, self._R3, IX_YAW, 3) if has_yaw else _Measurement(z_pose, _H2, self._R2, None, 2)
+        c = self.config
+        rows = [IX_N, IX_E][: n - has_yaw] + ([IX_YAW] if has_yaw else [])
+        var = [c.pos_noise_m**2] * (n - has_yaw) + ([c.heading_noise_rad**2] if has_yaw else [])
+        zs = [float(v) for v in z_pose]
+        if fields is not None and fields.vel is not None:
+            zs += [float(fields.vel[0]), float(fields.vel[1])]
+            rows += [IX_VN, IX_VE]
+            var += [c.vel_noise_ms**2] * 2
+        if fields is not None and fields.rate is not None:
+            zs.append(fields.rate)
+            rows.append(IX_R)
+            var.append(c.yaw_rate_noise_rads**2)
+        R = np.diag(var + ([0.0, 0.0] if fields is not None and fields.cogsog is not None else []))
+        if fields is not None and fields.cogsog is not None:
+            z2, R2 = cogsog_velocity(*fields.cogsog, c.sog_noise_ms, c.cog_noise_rad)
+            zs += [float(z2[0]), float(z2[1])]
+            rows += [IX_VN, IX_VE]
+            R[-2:, -2:] = R2
+        return _Measurement(np.array(zs), _EYE[rows], R, (n - 1) if has_yaw else None, n)
+
+    def _threshold(self, m: int) -> float:
+        """The chi-square gate's d^2 threshold for ``m`` dof (cached)."""
+        g = self._gate.get(m)
+        if g is None:
+            g = self._gate[m] = float(chi2.ppf(self._p_gate, m))
+        return g
+
     def _new_filters(self) -> list[_MotionEKF]:
         c = self.config
         if c.model == "imm":
             return [
-                _MotionEKF("ct", c.accel_psd, c.yaw_accel_psd, self._R3),
-                _MotionEKF("ct", c.imm_accel_psd, c.imm_yaw_accel_psd, self._R3),
+                _MotionEKF("ct", c.accel_psd, c.yaw_accel_psd),
+                _MotionEKF("ct", c.imm_accel_psd, c.imm_yaw_accel_psd),
             ]
-        return [_MotionEKF(c.model, c.accel_psd, c.yaw_accel_psd, self._R3)]
+        return [_MotionEKF(c.model, c.accel_psd, c.yaw_accel_psd)]
 
-    def _initialise(self, t: float, z: np.ndarray, yaw: float | None) -> None:
+    def _initialise(self, t: float, z: np.ndarray, yaw: float | None, fields: _Fields | None = None) -> None:
+        """Position and heading from the fix, velocity and yaw rate vague, then updated by ``fields``."""
         c = self.config
         x0 = np.zeros(DIM_X)
         x0[:2] = z[:2]  # position from the fix
@@ -499,7 +765,14 @@ class TargetEstimator:
             f.x, f.P = x0.copy(), P0.copy()
         if len(self._filters) > 1:
             self._imm = IMMEstimator(self._filters, mu=[0.5, 0.5], M=_markov_2state(1.0, c.imm_quiet_s, c.imm_manoeuvre_s))
-        self._t_filter = t
+        if fields is not None:  # the reported velocity / rate on the vague prior, no gate
+            meas = self._measurement(np.array([]), False, fields)
+            for f in self._filters:
+                f.meas = meas
+                f.update()
+            if self._imm is not None:
+                self._combine()
+        self._t_filter = self._t_pos = t
         self._n_since_init = 1
         self._rejected.clear()
         self._cache()
@@ -535,25 +808,26 @@ class TargetEstimator:
         self._imm.predict()  # mix, then each filter's predict (which re-wraps its yaw)
         self._combine()
 
-    def _gated(self, z: np.ndarray) -> bool:
+    def _gated(self, meas: _Measurement) -> bool:
         """Chi-square gate on the predicted innovation; with the IMM, passing for any one model is enough."""
-        m = z.shape[0]
-        H = _H3 if m == 3 else _H2
-        R = self._R3[:m, :m]
+        H, R = meas.H, meas.R
+        g = self._threshold(len(meas.z))
         for f in self._filters:
-            y = _residual(z, H @ f.x)  # y = z - H x
+            y = meas.residual(meas.z, H @ f.x)  # y = z - H x
             S = H @ f.P @ H.T + R  # S = H P H' + R
             d2 = float(y @ np.linalg.solve(S, y))  # d^2 = y' S^-1 y  ~ chi2(m)
-            if d2 <= self._gate[m]:
+            if d2 <= g:
                 return True
         return False
 
-    def _correct(self, z: np.ndarray) -> None:
+    def _correct(self, meas: _Measurement) -> None:
+        for f in self._filters:
+            f.meas = meas
         if self._imm is None:
-            self._filters[0].update(z)
+            self._filters[0].update()
             return
         self._unwrap_yaws()
-        self._imm.update(z)  # each filter's Joseph update, mode likelihoods, mu, combined x
+        self._imm.update(meas.z)  # each filter's Joseph update, mode likelihoods, mu, combined x
         self._imm.mu = np.maximum(self._imm.mu, 1e-6)  # keep both modes alive
         self._imm.mu /= self._imm.mu.sum()
         self._imm._compute_mixing_probabilities()
@@ -575,8 +849,9 @@ class TargetEstimator:
     def estimate(self, t: float) -> TargetEstimate | None:
         """The target predicted to ``t`` (closed-form mean only, no mutation), or None.
 
-        None before two fixes have been applied, or when ``|t - t_last_fix| > timeout_s``
-        (stale data is never handed out; nor is a far backwards prediction).
+        None before two fixes have been applied, when ``t - t_last_fix > timeout_s`` (stale
+        data is never handed out: a position fix, not a kinematics message, refreshes it) or
+        ``t`` is more than ``timeout_s`` before the last update (no far backwards prediction).
         """
         if self._n_since_init < 2:
             return None
@@ -585,7 +860,8 @@ class TargetEstimator:
         except (TypeError, ValueError):
             return None
         dt = t - self._t_filter
-        if not abs(dt) <= self.config.timeout_s:  # also False for NaN
+        age = t - self._t_pos  # = dt unless update_kinematics came after the last fix
+        if not (abs(dt) <= self.config.timeout_s and age <= self.config.timeout_s):  # also False for NaN
             return None
         model = "ct" if self.config.model == "imm" else self.config.model
         if len(self._means) == 1:
@@ -608,5 +884,5 @@ class TargetEstimator:
             yaw_rad=wrap_pi(psi),
             vel_ned_ms=np.array((vn, ve)),
             yaw_rate_rads=r,
-            age_s=dt,
+            age_s=age,
         )

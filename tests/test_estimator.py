@@ -1,9 +1,12 @@
-"""Target estimator: the paper's circle target, wrap, gating, validity, discretisation, config."""
+"""Target estimator: the paper's circle target, wrap, gating, validity, discretisation, config;
+the reported kinematic fields in closed form, bad fields, the pose-only reference, a zig-zag."""
 
 from __future__ import annotations
 
 import copy
+import json
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -12,12 +15,14 @@ from mpf_outer.errors import ConfigError
 from mpf_outer.estimator import (
     EstimatorConfig,
     TargetEstimator,
+    cogsog_velocity,
     continuous_jacobian,
     discrete_process_noise,
     predict_mean,
     transition_jacobian,
 )
 from mpf_outer.geometry import wrap_pi
+from sitl.target import StraightTarget
 
 POS_NOISE_M = 1.0
 YAW_NOISE_RAD = math.radians(1.0)
@@ -424,6 +429,10 @@ def test_transition_jacobian_matches_finite_differences(model, r):
         ("reinit_gap_s", 1.0),  # shorter than timeout_s
         ("init_speed_sigma_ms", None),
         ("imm_quiet_s", -5.0),
+        ("vel_noise_ms", 0.0),
+        ("yaw_rate_noise_rads", math.nan),
+        ("sog_noise_ms", -0.1),
+        ("cog_noise_rad", "wide"),
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(field, value):
@@ -438,3 +447,273 @@ def test_config_defaults_are_valid_and_frozen():
         cfg.timeout_s = 1.0  # frozen: must raise
     with pytest.raises(ConfigError, match="EstimatorConfig"):
         TargetEstimator({"timeout_s": 5.0})  # not a config: must raise
+
+
+# -- reported kinematic fields, in closed form ---------------------------------------------
+
+
+def _fresh_with_one_fix(**fields):
+    """A fresh estimator whose first fix (position + heading) also carries ``fields``."""
+    est = TargetEstimator()
+    assert est.update(0.0, [3.0, -4.0], 0.5, **fields) is True
+    return est
+
+
+def test_velocity_on_the_vague_prior_is_the_scalar_kalman_update():
+    """P0 = diag(.., s0^2, s0^2, ..): v+ = s0^2 / (s0^2 + sv^2) z and P+ = s0^2 sv^2 / (s0^2 + sv^2)."""
+    cfg = EstimatorConfig()
+    z = np.array([1.2, -0.7])
+    est = _fresh_with_one_fix(vel_ned_ms=z)
+    p0, r = cfg.init_speed_sigma_ms**2, cfg.vel_noise_ms**2
+    for f in est._filters:  # both IMM models start alike
+        np.testing.assert_allclose(f.x[3:5], p0 / (p0 + r) * z, rtol=1e-12)
+        np.testing.assert_allclose(np.diag(f.P)[3:5], p0 * r / (p0 + r), rtol=1e-12)
+        np.testing.assert_array_equal(f.x[:3], [3.0, -4.0, 0.5])  # the pose is untouched
+        assert f.P[0, 0] == cfg.pos_noise_m**2 and f.P[0, 3] == 0.0
+
+
+def _converged_ct(t_end=120.0):
+    """A single CT filter after straight-leg fixes: a full, correlated covariance."""
+    cfg = EstimatorConfig(model="ct", accel_psd=1e-4, yaw_accel_psd=1e-6)
+    truth = Unicycle(speed_ms=1.0, rate_rads=0.0, yaw0_rad=0.4)
+    return converged(seed=5, t_end=t_end, config=cfg, truth=truth)
+
+
+def _textbook(x, P, H, R, z):
+    """x+ = x + K (z - H x), P+ = (I - K H) P, K = P H' (H P H' + R)^-1."""
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
+
+
+def test_velocity_update_on_a_converged_filter_is_the_textbook_posterior():
+    est, truth, _ = _converged_ct()
+    f = est._filters[0]
+    x0, P0 = f.x.copy(), f.P.copy()
+    z = truth.vel(119.0) + np.array([0.05, -0.08])
+    assert est.update_kinematics(119.0, vel_ned_ms=z) is True  # at the filter's time: no prediction
+    H = np.eye(6)[[3, 4]]
+    x1, P1 = _textbook(x0, P0, H, est.config.vel_noise_ms**2 * np.eye(2), z)
+    np.testing.assert_allclose(f.x, x1, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(f.P, P1, rtol=1e-8, atol=1e-15)
+    assert est.stats.fixes_applied == 121
+
+
+def test_yaw_rate_pulls_r_with_the_scalar_gain():
+    """r+ = r + P_rr / (P_rr + s_r^2) (z - r), and every state i by P_ir / (P_rr + s_r^2) (z - r)."""
+    est, _, _ = _converged_ct()
+    f = est._filters[0]
+    x0, P0 = f.x.copy(), f.P.copy()
+    z = 0.03
+    assert est.update_kinematics(119.0, yaw_rate_rads=z) is True
+    s2 = est.config.yaw_rate_noise_rads**2
+    gain = P0[:, 5] / (P0[5, 5] + s2)
+    np.testing.assert_allclose(f.x, x0 + gain * (z - x0[5]), rtol=1e-10, atol=1e-14)
+    assert 0.0 < gain[5] < 1.0 and f.x[5] > x0[5]
+    # and on the vague prior: r+ = s0^2 / (s0^2 + s_r^2) z
+    fresh = _fresh_with_one_fix(yaw_rate_rads=z)
+    p0 = est.config.init_yaw_rate_sigma_rads**2
+    assert fresh._filters[0].x[5] == pytest.approx(p0 / (p0 + s2) * z, rel=1e-12)
+
+
+def test_cogsog_covariance_is_rotated_along_the_course():
+    sa, sc = 0.1, math.radians(2.0)
+    for sog, cog in ((2.0, math.radians(30.0)), (0.7, -2.5), (0.0, 1.0)):
+        z, R = cogsog_velocity(sog, cog, sa, sc)
+        u, w = np.array([math.cos(cog), math.sin(cog)]), np.array([-math.sin(cog), math.cos(cog)])
+        np.testing.assert_allclose(z, sog * u, atol=1e-15)
+        assert u @ R @ u == pytest.approx(sa**2)  # along the course: the speed's noise
+        assert w @ R @ w == pytest.approx(sa**2 + (sog * sc) ** 2)  # across: the course's, floored
+        assert u @ R @ w == pytest.approx(0.0, abs=1e-15)
+    _, R0 = cogsog_velocity(0.0, 1.0, sa, sc)
+    np.testing.assert_allclose(R0, sa**2 * np.eye(2), atol=1e-18)  # at rest the course says nothing
+
+
+def test_cogsog_at_speed_pins_the_course():
+    cog, sog = math.radians(30.0), 2.0
+    est = _fresh_with_one_fix(sog_ms=sog, cog_rad=cog)
+    f = est._filters[0]
+    v = f.x[3:5]
+    assert math.atan2(v[1], v[0]) == pytest.approx(cog, abs=1e-12)  # isotropic prior: z's direction
+    z, R = cogsog_velocity(sog, cog, est.config.sog_noise_ms, est.config.cog_noise_rad)
+    P0 = est.config.init_speed_sigma_ms**2 * np.eye(2)
+    K = P0 @ np.linalg.inv(P0 + R)
+    np.testing.assert_allclose(v, K @ z, rtol=1e-12)
+    np.testing.assert_allclose(f.P[3:5, 3:5], (np.eye(2) - K) @ P0, rtol=1e-10)
+    w = np.array([-math.sin(cog), math.cos(cog)])
+    assert math.sqrt(w @ f.P[3:5, 3:5] @ w) < 0.13  # ~ sqrt(0.1^2 + (2 * 2 deg)^2) = 0.11 m/s
+
+
+def test_cogsog_at_rest_only_says_the_speed_is_small():
+    est = _fresh_with_one_fix(sog_ms=0.0, cog_rad=2.0)  # a course reported at rest: noise
+    Pv = est._filters[0].P[3:5, 3:5]
+    s0, sa = est.config.init_speed_sigma_ms**2, est.config.sog_noise_ms**2
+    np.testing.assert_allclose(Pv, s0 * sa / (s0 + sa) * np.eye(2), rtol=1e-10)  # no direction favoured
+    np.testing.assert_allclose(est._filters[0].x[3:5], 0.0, atol=1e-15)
+
+
+def test_the_gate_sees_the_whole_measurement():
+    """A good position with a velocity 3 m/s off (in range, so not invalid) is one outlier."""
+    est, truth, rng = converged(t_end=200.0)
+    before = state_of(est)
+    t, p, y = truth.fix(200.0, rng)
+    assert est.update(t, p, y, vel_ned_ms=truth.vel(t) + [3.0, 0.0]) is False
+    assert est.stats.fixes_rejected == 1 and est.stats.fields_invalid == 0
+    assert_same_state(state_of(est), _with_stats(before, est))
+    assert est.update(201.0, *truth.fix(201.0, rng)[1:], vel_ned_ms=truth.vel(201.0)) is True
+
+
+# -- bad fields -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "fields, n_bad",
+    [
+        ({"vel_ned_ms": [math.nan, 0.0]}, 1),
+        ({"vel_ned_ms": [0.0, math.inf]}, 1),
+        ({"vel_ned_ms": [25.0, 20.0]}, 1),  # 32 m/s
+        ({"vel_ned_ms": [1.0, 2.0, 3.0, 4.0]}, 1),
+        ({"vel_ned_ms": "fast"}, 1),
+        ({"yaw_rate_rads": math.nan}, 1),
+        ({"yaw_rate_rads": -2.5}, 1),
+        ({"yaw_rate_rads": "left"}, 1),
+        ({"sog_ms": -0.2, "cog_rad": 1.0}, 2),  # the pair goes together
+        ({"sog_ms": 1.0, "cog_rad": math.nan}, 2),
+        ({"sog_ms": 1.0, "cog_rad": 20.0}, 2),
+        ({"sog_ms": 1.0}, 1),  # SOG alone
+        ({"cog_rad": 1.0}, 1),  # COG alone
+        ({"vel_ned_ms": [math.nan, 0.0], "yaw_rate_rads": 9.0, "sog_ms": math.inf, "cog_rad": 0.0}, 4),
+    ],
+)
+def test_bad_fields_are_dropped_and_counted_and_the_pose_is_used(fields, n_bad):
+    est, truth, rng = converged(t_end=100.0)
+    twin = copy.deepcopy(est)
+    f = truth.fix(100.0, rng)
+    assert est.update(*f, **fields) is True
+    assert twin.update(*f) is True
+    assert est.stats.fields_invalid == n_bad and est.stats.fixes_applied == 101 and est.stats.fixes_invalid == 0
+    for a, b in zip(est._filters, twin._filters):  # exactly the pose-only fix
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.P, b.P)
+
+
+def test_a_bad_field_leaves_the_good_ones_in_use():
+    est, truth, rng = converged(t_end=100.0)
+    twin = copy.deepcopy(est)
+    f = truth.fix(100.0, rng)
+    v = truth.vel(100.0)
+    assert est.update(*f, vel_ned_ms=v, yaw_rate_rads=math.nan) is True
+    assert twin.update(*f, vel_ned_ms=v) is True
+    assert est.stats.fields_invalid == 1
+    for a, b in zip(est._filters, twin._filters):
+        np.testing.assert_array_equal(a.x, b.x)
+
+
+def test_a_three_component_velocity_uses_north_and_east():
+    est, truth, rng = converged(t_end=100.0)
+    twin = copy.deepcopy(est)
+    f = truth.fix(100.0, rng)
+    v = truth.vel(100.0)
+    est.update(*f, vel_ned_ms=[v[0], v[1], 0.4])
+    twin.update(*f, vel_ned_ms=v)
+    np.testing.assert_array_equal(est._filters[0].x, twin._filters[0].x)
+
+
+# -- messages without a position -------------------------------------------------------------
+
+
+def test_kinematics_without_a_track_are_untracked_and_never_start_one():
+    est = TargetEstimator()
+    assert est.update_kinematics(0.0, vel_ned_ms=[1.0, 0.0], yaw_rate_rads=0.01) is False
+    assert est.stats.fixes_untracked == 1 and not est._filters
+    assert est.update_kinematics(1.0) is False  # nothing in it
+    assert est.update_kinematics(1.0, vel_ned_ms=[math.nan, 0.0]) is False  # nothing usable
+    assert est.update_kinematics(math.nan, yaw_rate_rads=0.01) is False
+    assert est.stats.fixes_invalid == 3 and est.stats.fields_invalid == 1
+
+
+def test_kinematics_update_the_track_but_not_its_validity():
+    est, truth, rng = converged(t_end=100.0, truth=Unicycle(speed_ms=1.0, rate_rads=0.0))
+    for k in range(1, 8):  # the position fixes stop at t = 99 s; velocities keep coming
+        t = 99.0 + k
+        assert est.update_kinematics(t, yaw_rad=truth.yaw(t), vel_ned_ms=truth.vel(t), yaw_rate_rads=0.0) is True
+    assert est.stats.fixes_applied == 107
+    e = est.estimate(99.0 + est.config.timeout_s - 0.1)
+    assert e is not None and e.age_s == pytest.approx(est.config.timeout_s - 0.1)
+    assert est.estimate(99.0 + est.config.timeout_s + 0.1) is None  # only a position refreshes it
+    # an older message (behind the filter), a repeat and a position fix behind the filter are stale
+    assert est.update_kinematics(105.5, vel_ned_ms=truth.vel(105.5)) is False
+    assert est.update_kinematics(106.0, vel_ned_ms=truth.vel(106.0)) is False
+    assert est.update(*truth.fix(105.5, rng)) is False
+    assert est.stats.fixes_stale == 3
+    assert est.update(*truth.fix(106.0, rng)) is True  # at the last message's time: fine
+    e = est.estimate(106.5)
+    assert e.age_s == pytest.approx(0.5)
+    assert np.linalg.norm(e.vel_ned_ms - truth.vel(106.5)) < 0.05
+    assert np.linalg.norm(e.pos_ned_m - truth.pos(106.5)) < 1.0
+
+
+def test_a_kinematics_outlier_is_rejected_and_does_not_reinitialise():
+    est, truth, _ = converged(t_end=100.0)
+    before = state_of(est)
+    for k in range(5):
+        assert est.update_kinematics(99.5 + k, vel_ned_ms=[5.0, 5.0]) is False
+    assert est.stats.fixes_rejected == 5 and est.stats.resets == 0
+    assert_same_state(state_of(est), _with_stats(before, est))
+
+
+def test_counters_account_for_every_call_with_fields():
+    est, truth, rng = converged(t_end=30.0)
+    est.update(*truth.fix(30.0, rng), vel_ned_ms=truth.vel(30.0))  # applied
+    est.update(*truth.fix(31.0, rng), yaw_rate_rads=math.nan)  # applied, one bad field
+    est.update_kinematics(31.5, yaw_rate_rads=RATE_RADS)  # applied
+    est.update_kinematics(31.2, yaw_rate_rads=RATE_RADS)  # stale
+    est.update_kinematics(32.0, yaw_rate_rads=1.0)  # rejected (0.3 rad/s off)
+    s = est.stats
+    assert (s.fixes_applied, s.fixes_stale, s.fixes_rejected, s.fixes_invalid, s.fixes_untracked) == (33, 1, 1, 0, 0)
+    assert s.fields_invalid == 1
+
+
+# -- pose-only fixes take exactly the path they took before the fields -----------------------
+
+_REFERENCE = pathlib.Path(__file__).parent / "data" / "estimator_pose_only_reference.json"
+
+
+def pose_only_reference_run():
+    """A zig-zag with position-only fixes, an outlier and a gap, default config.
+
+    tests/data/estimator_pose_only_reference.json was recorded from this run by the code
+    before the reported fields existed (commit a7c9c9d)."""
+    zz = StraightTarget(heading_rad=0.4, speed_ms=1.2,
+                        turns=((100.0, 30.0, math.pi / 2), (250.0, 30.0, -math.pi / 2), (420.0, 30.0, math.pi / 2)))
+    rng = np.random.default_rng(2024)
+    s = zz.initial(0.0)
+    est = TargetEstimator()
+    out = []
+    for k in range(600):
+        t = float(k)
+        if k:
+            s = zz.step(s, 1.0)
+        if 330 < k < 350:
+            continue  # a 19 s gap
+        p = np.asarray(s.pos_ned_m) + rng.normal(0.0, 1.0, 2)
+        y = wrap_pi(s.yaw_rad + rng.normal(0.0, math.radians(1.0)))
+        if k == 200:
+            p = p + 40.0  # an outlier
+        est.update(t, p) if k % 7 == 3 else est.update(t, p, y)
+        if k % 5 == 0:
+            e = est.estimate(t + 0.5)
+            out.append(None if e is None else [e.t, *map(float, e.pos_ned_m), e.yaw_rad, *map(float, e.vel_ned_ms),
+                                               e.yaw_rate_rads])
+    return {"estimates": out, "stats": dict(vars(est.stats))}
+
+
+def test_pose_only_fixes_match_the_recorded_reference():
+    ref = json.loads(_REFERENCE.read_text())
+    run = pose_only_reference_run()
+    assert {k: run["stats"][k] for k in ref["stats"]} == ref["stats"]
+    assert run["stats"]["fields_invalid"] == run["stats"]["fixes_untracked"] == 0
+    assert [e is None for e in run["estimates"]] == [e is None for e in ref["estimates"]]
+    got = np.array([e for e in run["estimates"] if e is not None])
+    want = np.array([e for e in ref["estimates"] if e is not None])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)  # bit-identical on the recording machine
+
