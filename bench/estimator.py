@@ -1,8 +1,8 @@
-"""Bench of the target estimator: model x scenario -> velocity, position and heading RMS.
+"""Bench of the target estimator: model x reported fields x scenario -> errors and turn lags.
 
-    python3 bench/estimator.py [--seeds N] [--quick]
+    python3 bench/estimator.py [--seeds N] [--scenarios a,b] [--configs a,b] [--fields a,b]
 
-Truth: a unicycle with a crab angle (course = yaw + crab), integrated at 100 Hz.
+Truth integrated at 100 Hz (the zig-zag by ``sitl.target.StraightTarget``, exact arcs).
 Fixes at 1 Hz (timestamps exact, delivered ``LATENCY_S`` late) with 1 m position and
 1 degree heading noise; the estimate is queried at 10 Hz and compared with the truth
 after a 300 s transient over 900 s. Scenarios:
@@ -11,13 +11,24 @@ after a 300 s transient over 900 s. Scenarios:
 - ``manoeuvre``: straight at 0.5 m/s, a 0.05 rad/s turn (t = 400..460 s, 3 rad), straight,
   speed 0.5 -> 1.0 m/s over t = 700..720 s, straight;
 - ``crab``: the paper's circle with the course 10 degrees off the heading;
-- ``gap``: the circle with 30 s silences at t = 500 s and 900 s (RMS over valid estimates only).
+- ``gap``: the circle with 30 s silences at t = 500 s and 900 s (RMS over valid estimates only);
+- ``zigzag``: a survey line's zig-zag at 1.2 m/s, 90 degree turns at 3 deg/s (30 s each,
+  the yaw rate a step) alternately right and left, starting 130-190 s apart (:data:`ZIGZAG_TURNS`);
+- ``zigzag-smooth``: the same turns with a finite yaw acceleration (the rate ramps over 6 s
+  at 0.5 deg/s^2, the turn still 90 degrees).
+
+Reported fields (``--fields``): ``pose`` (position + heading, the paper's target), ``vel``
+(+ NED velocity, ``VEL_NOISE_MS`` per axis), ``vel+rate`` (+ yaw rate, ``RATE_NOISE_RADS``),
+``cogsog`` (+ COG/SOG from the true ground velocity, ``VEL_NOISE_MS`` / ``COG_NOISE_RAD``).
+
+Columns: ``pos``/``vel``/``yaw`` RMS and p95 of the error norms (m, m/s, rad, wrapped);
+``on s``/``off s``: the lag of the yaw-rate estimate behind the truth at a turn's onset /
+end (from the truth's crossing half the turn rate to the estimate's, mean over the turns
+after the transient; zig-zags only); ``rej``/``reset`` the gate rejections and re-initialisations per run;
+``upd us``/``est us`` the mean wall time of one update() / estimate() call.
 
 The baseline ``fd`` is the naive one: last fix position and heading, velocity from the
 finite difference of the last two fixes (1.41 m/s per axis, so 2.0 m/s as a vector norm).
-All errors are vector norms (position, velocity) or wrapped angles (yaw). ``rej``/``reset``
-are the estimator's gate rejections and re-initialisations per run; ``upd us``/``est us`` the
-mean wall time of one update() / estimate() call.
 """
 
 from __future__ import annotations
@@ -38,6 +49,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mpf_outer.estimator import EstimatorConfig, TargetEstimator
 from mpf_outer.geometry import wrap_pi
+from sitl.target import StraightTarget
 
 T_END_S = 1200.0
 T_TRANSIENT_S = 300.0
@@ -45,6 +57,18 @@ SIM_DT_S = 0.01
 LATENCY_S = 0.3
 POS_NOISE_M = 1.0
 HEADING_NOISE_RAD = math.radians(1.0)
+VEL_NOISE_MS = 0.1
+RATE_NOISE_RADS = math.radians(0.5)
+COG_NOISE_RAD = math.radians(2.0)
+ZIGZAG_SPEED_MS = 1.2
+ZIGZAG_RATE_RADS = math.radians(3.0)
+ZIGZAG_RAMP_S = 6.0
+# (start_s, duration_s, turn_rad): 90 degrees at 3 deg/s, alternately right and left
+ZIGZAG_TURNS = tuple(
+    (t0, 30.0, (math.pi / 2) * (1 if k % 2 == 0 else -1))
+    for k, t0 in enumerate((150.0, 320.0, 470.0, 650.0, 800.0, 990.0, 1130.0))
+)
+FIELDS = ("pose", "vel", "vel+rate", "cogsog")
 
 
 def _profile(name: str):
@@ -62,13 +86,37 @@ def _profile(name: str):
             return np.where((t >= 400.0) & (t < 460.0), 0.05, 0.0)
 
         return speed, rate, 0.0
+    if name == "zigzag-smooth":
+        def rate(t):
+            r = np.zeros_like(t)
+            for t0, du, turn in ZIGZAG_TURNS:
+                w = abs(turn) / du  # the peak rate; the ramps keep the turn's angle
+                shape = np.clip((t - t0) / ZIGZAG_RAMP_S, 0.0, 1.0) - np.clip((t - t0 - du) / ZIGZAG_RAMP_S, 0.0, 1.0)
+                r += math.copysign(w, turn) * shape
+            return r
+
+        return (lambda t: np.full_like(t, ZIGZAG_SPEED_MS)), rate, 0.0
     raise ValueError(name)
+
+
+def _zigzag_truth(t):
+    """The zig-zag by sitl.target.StraightTarget, stepped at SIM_DT_S (exact arcs)."""
+    tgt = StraightTarget(heading_rad=0.3, speed_ms=ZIGZAG_SPEED_MS, turns=ZIGZAG_TURNS)
+    s = tgt.initial(0.0)
+    pos, yaw, vel, rate = (np.empty((len(t), 2)), np.empty(len(t)), np.empty((len(t), 2)), np.empty(len(t)))
+    for i in range(len(t)):
+        if i:
+            s = tgt.step(s, float(t[i] - t[i - 1]))
+        pos[i], yaw[i], vel[i], rate[i] = s.pos_ned_m, s.yaw_rad, s.vel_ned_ms, s.yaw_rate_rads
+    return t, pos, yaw, vel, rate
 
 
 def truth(name: str):
     """Truth sampled every SIM_DT_S: t, pos (n, 2), yaw, vel (n, 2), yaw rate."""
-    speed_f, rate_f, crab = _profile(name)
     t = np.arange(0.0, T_END_S + 2.0, SIM_DT_S)
+    if name == "zigzag":
+        return _zigzag_truth(t)
+    speed_f, rate_f, crab = _profile(name)
     speed, rate = speed_f(t), rate_f(t)
     yaw = 0.3 + np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * SIM_DT_S)))
     course = yaw + crab
@@ -77,34 +125,75 @@ def truth(name: str):
     return t, pos, yaw, vel, rate
 
 
-def run(name: str, estimator_factory, seed: int):
-    """RMS (vel, pos, heading) of an estimator and of the fd baseline, and estimator stats."""
+def make_fixes(name: str, fields: str, seed: int, tr):
+    """1 Hz fixes (t, pos, yaw, keywords) with the scenario's gaps; the noise is drawn per seed."""
     rng = np.random.default_rng(seed)
-    t, pos, yaw, vel, _ = truth(name)
+    t, pos, yaw, vel, rate = tr
     per_s = int(round(1.0 / SIM_DT_S))
-    fix_idx = np.arange(0, int(T_END_S) + 1) * per_s
-    fixes = [
-        (
-            float(t[i]),
-            pos[i] + rng.normal(0.0, POS_NOISE_M, 2),
-            float(wrap_pi(yaw[i] + rng.normal(0.0, HEADING_NOISE_RAD))),
-        )
-        for i in fix_idx
-    ]
+    fixes = []
+    for i in np.arange(0, int(T_END_S) + 1) * per_s:
+        p = pos[i] + rng.normal(0.0, POS_NOISE_M, 2)
+        y = float(wrap_pi(yaw[i] + rng.normal(0.0, HEADING_NOISE_RAD)))
+        kw = {}
+        if fields in ("vel", "vel+rate"):
+            kw["vel_ned_ms"] = vel[i] + rng.normal(0.0, VEL_NOISE_MS, 2)
+        if fields == "vel+rate":
+            kw["yaw_rate_rads"] = float(rate[i] + rng.normal(0.0, RATE_NOISE_RADS))
+        if fields == "cogsog":
+            v = vel[i] + rng.normal(0.0, VEL_NOISE_MS, 2)
+            kw["sog_ms"], kw["cog_rad"] = float(np.hypot(*v)), float(math.atan2(v[1], v[0]))
+        fixes.append((float(t[i]), p, y, kw))
     if name == "gap":
         fixes = [f for f in fixes if not (500.0 < f[0] < 530.0 or 900.0 < f[0] < 930.0)]
+    return fixes
+
+
+def turn_lags(t_eval, r_est, r_true):
+    """Mean lag (s) of the yaw-rate estimate behind the truth at a turn's onset and at its end.
+
+    Onset: from the truth's rate reaching half the turn's peak rate to the estimate's doing so;
+    end: from the truth's falling below half to the estimate's (sign-aware, 60 s at most).
+    """
+    on, off = [], []
+    for t0, du, turn in ZIGZAG_TURNS:
+        if t0 < T_TRANSIENT_S or t0 + du + 60.0 > T_END_S:
+            continue
+        sgn, half = math.copysign(1.0, turn), 0.5 * abs(turn) / du
+        for start, out, above in ((t0 - 5.0, on, True), (t0 + 0.5 * du, off, False)):
+            sel = (t_eval >= start) & (t_eval < start + 60.0)
+            ts, est, tru = t_eval[sel], sgn * r_est[sel], sgn * r_true[sel]
+            hit_t = (tru >= half) if above else (tru < half)
+            hit_e = (est >= half) if above else (est < half)
+            t_true = ts[np.argmax(hit_t)]
+            t_est = ts[np.argmax(hit_e & (ts >= t_true - 5.0))] if (hit_e & (ts >= t_true - 5.0)).any() else ts[-1]
+            out.append(float(t_est - t_true))
+    return (float(np.mean(on)), float(np.mean(off))) if on else (math.nan, math.nan)
+
+
+def _stats(errs):
+    a = np.abs(np.asarray(errs, dtype=float))
+    return (math.sqrt(float(np.mean(a * a))), float(np.percentile(a, 95))) if a.size else (math.nan, math.nan)
+
+
+def run(name: str, estimator_factory, seed: int, fields: str = "pose", tr=None):
+    """Errors (rms, p95 of pos, vel, yaw), turn lags, fd baseline RMS, stats and timings."""
+    tr = tr or truth(name)
+    t, pos, yaw, vel, rate = tr
+    fixes = make_fixes(name, fields, seed, tr)
+    per_s = int(round(1.0 / SIM_DT_S))
     est = estimator_factory()
-    eval_idx = np.arange(0, int(T_END_S * 10) + 1) * (per_s // 10)
     k = 0
     last, prev = None, None
-    err = {"est": ([], [], []), "fd": ([], [], [])}
+    err, fd = ([], [], []), ([], [], [])
+    t_ev, r_ev, r_tr = [], [], []
     t_upd = t_est = 0.0
     n_upd = n_est = 0
-    for i in eval_idx:
+    for i in np.arange(0, int(T_END_S * 10) + 1) * (per_s // 10):
         tk = float(t[i])
         while k < len(fixes) and fixes[k][0] + LATENCY_S <= tk + 1e-9:
+            tf, p, y, kw = fixes[k]
             c0 = time.perf_counter()
-            est.update(*fixes[k])
+            est.update(tf, p, y, **kw)
             t_upd += time.perf_counter() - c0
             n_upd += 1
             prev, last = last, fixes[k]
@@ -116,16 +205,20 @@ def run(name: str, estimator_factory, seed: int):
         if tk < T_TRANSIENT_S:
             continue
         if e is not None:
-            err["est"][0].append(np.linalg.norm(e.vel_ned_ms - vel[i]))
-            err["est"][1].append(np.linalg.norm(e.pos_ned_m - pos[i]))
-            err["est"][2].append(wrap_pi(e.yaw_rad - yaw[i]))
+            err[0].append(np.linalg.norm(e.pos_ned_m - pos[i]))
+            err[1].append(np.linalg.norm(e.vel_ned_ms - vel[i]))
+            err[2].append(wrap_pi(e.yaw_rad - yaw[i]))
+            t_ev.append(tk)
+            r_ev.append(e.yaw_rate_rads)
+            r_tr.append(rate[i])
         if prev is not None and tk - last[0] <= 5.0:
-            v_fd = (last[1] - prev[1]) / (last[0] - prev[0])
-            err["fd"][0].append(np.linalg.norm(v_fd - vel[i]))
-            err["fd"][1].append(np.linalg.norm(last[1] - pos[i]))
-            err["fd"][2].append(wrap_pi(last[2] - yaw[i]))
-    rms = {key: tuple(math.sqrt(np.mean(np.square(v))) if v else math.nan for v in vals) for key, vals in err.items()}
-    return rms, est.stats, 1e6 * t_upd / max(n_upd, 1), 1e6 * t_est / max(n_est, 1)
+            fd[0].append(np.linalg.norm(last[1] - pos[i]))
+            fd[1].append(np.linalg.norm((last[1] - prev[1]) / (last[0] - prev[0]) - vel[i]))
+            fd[2].append(wrap_pi(last[2] - yaw[i]))
+    lags = turn_lags(np.array(t_ev), np.array(r_ev), np.array(r_tr)) if name.startswith("zigzag") else (math.nan,) * 2
+    row = (*[v for e in err for v in _stats(e)], *lags)
+    fd_rms = tuple(_stats(e)[0] for e in fd)
+    return row, fd_rms, est.stats, 1e6 * t_upd / max(n_upd, 1), 1e6 * t_est / max(n_est, 1)
 
 
 CONFIGS = {
@@ -140,27 +233,33 @@ CONFIGS = {
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3, help="Monte Carlo runs per cell (seeds 0..N-1)")
-    ap.add_argument("--scenarios", default="circle,manoeuvre,crab,gap")
+    ap.add_argument("--scenarios", default="circle,manoeuvre,crab,gap,zigzag,zigzag-smooth")
+    ap.add_argument("--configs", default=",".join(CONFIGS), help="labels of CONFIGS")
+    ap.add_argument("--fields", default="pose", help=f"reported fields, of {FIELDS}")
     args = ap.parse_args(argv)
-    scenarios = args.scenarios.split(",")
-    print(f"RMS after {T_TRANSIENT_S:.0f} s over {T_END_S - T_TRANSIENT_S:.0f} s at 10 Hz, "
-          f"mean of {args.seeds} seeds; fixes 1 Hz, {POS_NOISE_M} m / 1 deg, {LATENCY_S} s latency")
-    print(f"{'model':<14}{'scenario':<11}{'vel m/s':>9}{'pos m':>8}{'yaw rad':>9}"
-          f"{'rej':>6}{'reset':>6}{'upd us':>8}{'est us':>8}")
+    scenarios, fields = args.scenarios.split(","), args.fields.split(",")
+    truths = {sc: truth(sc) for sc in scenarios}
+    print(f"after {T_TRANSIENT_S:.0f} s over {T_END_S - T_TRANSIENT_S:.0f} s at 10 Hz, mean of {args.seeds} "
+          f"seeds; fixes 1 Hz, {POS_NOISE_M} m / 1 deg, {LATENCY_S} s latency")
+    print(f"{'model':<18}{'fields':<9}{'scenario':<14}{'pos rms':>8}{'p95':>7}{'vel rms':>8}{'p95':>7}"
+          f"{'yaw rms':>8}{'p95':>7}{'on s':>6}{'off s':>6}{'rej':>5}{'reset':>6}{'upd us':>7}{'est us':>7}")
     fd_rows = {}
-    for label, cfg in CONFIGS.items():
-        for sc in scenarios:
-            acc = []
-            for seed in range(args.seeds):
-                rms, stats, us_upd, us_est = run(sc, lambda: TargetEstimator(cfg), seed)
-                acc.append((*rms["est"], stats.fixes_rejected, stats.resets, us_upd, us_est))
-                fd_rows.setdefault(sc, []).append(rms["fd"])
-            m = np.mean(np.array(acc), axis=0)
-            print(f"{label:<14}{sc:<11}{m[0]:>9.4f}{m[1]:>8.3f}{m[2]:>9.5f}{m[3]:>6.1f}{m[4]:>6.1f}"
-                  f"{m[5]:>8.0f}{m[6]:>8.1f}")
+    for label in args.configs.split(","):
+        cfg = CONFIGS[label]
+        for fl in fields:
+            for sc in scenarios:
+                acc = []
+                for seed in range(args.seeds):
+                    row, fd_rms, st, us_upd, us_est = run(sc, lambda: TargetEstimator(cfg), seed, fl, truths[sc])
+                    acc.append((*row, st.fixes_rejected, st.resets, us_upd, us_est))
+                    fd_rows.setdefault(sc, []).append(fd_rms)
+                m = np.mean(np.array(acc), axis=0)
+                print(f"{label:<18}{fl:<9}{sc:<14}{m[0]:>8.3f}{m[1]:>7.3f}{m[2]:>8.4f}{m[3]:>7.4f}{m[4]:>8.4f}"
+                      f"{m[5]:>7.4f}{m[6]:>6.1f}{m[7]:>6.1f}{m[8]:>5.1f}{m[9]:>6.1f}{m[10]:>7.0f}{m[11]:>7.1f}",
+                      flush=True)
     for sc in scenarios:
         m = np.mean(np.array(fd_rows[sc]), axis=0)
-        print(f"{'fd baseline':<14}{sc:<11}{m[0]:>9.4f}{m[1]:>8.3f}{m[2]:>9.5f}")
+        print(f"{'fd baseline':<18}{'pose':<9}{sc:<14}{m[0]:>8.3f}{'':>7}{m[1]:>8.4f}{'':>7}{m[2]:>8.4f}")
     return 0
 
 
