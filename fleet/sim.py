@@ -151,6 +151,7 @@ class _Network:
         self.rng_fix = np.random.default_rng(s_fix)
         self.rng_reports = np.random.default_rng(s_reports)
         self.reports = sc.fixes.report_spec
+        self.fused = _fused_keywords(sc)
         link_seeds = iter(s_links.spawn(N + 2 * len(sc.communication.edges)))
         self.fix_links = [_Link(sc.fixes, np.random.default_rng(next(link_seeds))) for _ in range(N)]
         self.neighbours = {i: [] for i in range(N)}
@@ -186,7 +187,8 @@ class _Network:
         for kind, i, payload in self.queue.arrived(t):
             if kind == "fix":
                 t_fix, pos, yaw, extra = payload
-                fleet.ests[i].update(t_fix, pos, yaw, **extra)     # extra: only the fields reported
+                # extra: only the fields reported, and of those what the nodes fuse
+                fleet.ests[i].update(t_fix, pos, yaw, **{k: v for k, v in extra.items() if k in self.fused})
             else:
                 j, gamma_j, rate_j, t_j = payload
                 fleet.ctrls[i].receive_neighbour(ids[j], gamma_j, rate_j, t_j)
@@ -319,18 +321,13 @@ def _rate_disturbance(sc: Scenario):
     return sc.rate_disturbance_rads if sc.dim == 2 else np.array([0.0, 0.0, sc.rate_disturbance_rads])
 
 
-def _check_reports(sc: Scenario) -> None:
-    """Reported fields need an estimator that takes them (``update(..., vel_ned_ms=, yaw_rate_rads=)``)."""
-    if not sc.fixes.reports:
-        return
-    import inspect
-    params = inspect.signature(TargetEstimator.update).parameters
-    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
-        return
-    missing = [ESTIMATOR_KEYWORDS[r] for r in sc.fixes.reports if ESTIMATOR_KEYWORDS[r] not in params]
-    if missing:
-        raise ConfigError(f"target_fixes.reports: {list(sc.fixes.reports)} needs a target estimator that fuses them; "
-                          f"this one's update() takes no {', '.join(missing)}")
+def _fused_keywords(sc: Scenario) -> frozenset:
+    """The estimator keywords of what the target reports that the nodes fuse (``[node] target_fields``,
+    as each node would read it)."""
+    from mpf_outer.node import NodeConfig
+    node = sc.nodes.node if sc.nodes is not None else {}
+    fields = node.get("target_fields", NodeConfig.__dataclass_fields__["target_fields"].default)
+    return frozenset(ESTIMATOR_KEYWORDS[f] for f in fields if f in ESTIMATOR_KEYWORDS)
 
 
 def simulate(sc: Scenario, progress=None, *, true_target: bool = False, on_step=None) -> SimResult:
@@ -347,8 +344,7 @@ def simulate(sc: Scenario, progress=None, *, true_target: bool = False, on_step=
     steps = int(round(sc.duration_s * sc.control_rate_hz))
 
     if sc.target is None:
-        raise ConfigError("target.type: 'external' has no model; the simulation needs circle, straight or stationary")
-    _check_reports(sc)
+        raise ConfigError("target.type: 'external' has no model; the simulation needs circle, straight, stationary or track")
     net = _Network(sc)
     fleet = _Fleet.start(sc)
     tgt = sc.target.initial()

@@ -98,8 +98,8 @@ class NodeConfig:
     setpoint_check_s: float = 5.0          # window of the achieved-vs-commanded check
     pre_stream_s: float = 1.0              # PX4: setpoints streamed before asking for OFFBOARD
     latency_compensation: bool = True      # TIMESYNC the autopilot link and predict the pose over it
-    target_fields: tuple = ()              # what the target reports that the estimator fuses: "velocity",
-    #                                        "yaw_rate" (feeds.TARGET_FIELDS); its pose is always used
+    target_fields: tuple = TARGET_FIELDS   # what the target reports that the estimator fuses: "velocity",
+    #                                        "yaw_rate" ([] for none); its pose is always used
 
     def __post_init__(self):
         for name in ("vehicle_sysid", "target_sysid"):
