@@ -353,7 +353,7 @@ def run_config(n: int, seconds: float, warmup: float, verbose: bool) -> dict:
             try:
                 samples: list = []
                 with contextlib.redirect_stdout(node_out):
-                    loop = Loop(open_shells(shell_args(target_port), scn, [v.id for v in scn.vehicles],
+                    loop = Loop(open_shells(shell_args(target_port), scn.nodes, [v.id for v in scn.vehicles],
                                             latency=samples), sitl)
                     return engage_and_measure(loop, samples, seconds, warmup)
             except Exception:

@@ -105,3 +105,21 @@ def test_timesync_answers_for_other_nodes_are_not_taken():
     for m in lp.w_vehicle([other]):
         lp.node.handle(m, lp.t)
     assert lp.node.timesync.replies == before and lp.node.stats.ignored == ignored + 1
+
+
+def test_the_latency_benchmark_runs_the_node_loop_end_to_end():
+    """bench/latency.py (the README's latency table) still runs: one node against its SITL, briefly.
+    Its figures are the machine's; only that it measures something is checked here."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as tmp:
+        r = subprocess.run([sys.executable, str(root / "bench" / "latency.py"), "--nodes", "1", "--seconds", "2",
+                            "--warmup", "1", "--json", f"{tmp}/latency.json"],
+                           capture_output=True, text=True, timeout=180, cwd=root)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        (result,) = json.loads(Path(f"{tmp}/latency.json").read_text())["results"]
+    assert result["nodes"] == 1 and result["setpoints"] > 0
