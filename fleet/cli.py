@@ -646,8 +646,19 @@ def _sitl_commands(sub) -> None:
     hb.set_defaults(func=cmd_hub)
 
 
+def _interrupt(*_):
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     lifeline.hold()                          # a launcher's child dies with it
+    # Ctrl-C (and SIGTERM, a service manager's stop) stop every process it started, whatever this
+    # process inherited: a parent that ignored or blocked SIGINT (a non-interactive shell's
+    # background job, a test harness) would otherwise leave the launcher deaf to it
+    import signal
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     args = build_parser().parse_args(argv)
     missing = missing_sim_extra()
     if missing:

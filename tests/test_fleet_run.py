@@ -168,8 +168,14 @@ def test_ctrl_c_stops_every_process_and_frees_every_port(tmp_path):
                 for k in range(1, 6)):
             time.sleep(0.5)
         assert len(_ours(str(tmp_path))) >= 7                   # SITL (with the hub), five nodes, and the fleet
+        signals = Path(f"/proc/{p.pid}/status").read_text()      # for the message, should it not stop
+        signals = " ".join(line.strip() for line in signals.splitlines() if line.startswith(("SigBlk", "SigIgn")))
         p.send_signal(signal.SIGINT)
-        output, _ = p.communicate(timeout=30)
+        try:
+            output, _ = p.communicate(timeout=30)
+        except subprocess.TimeoutExpired as exc:
+            raise AssertionError(f"the launcher did not stop within 30 s of SIGINT ({signals}); it said: "
+                                 f"{exc.output}") from None
     finally:
         if p.poll() is None:
             p.kill()

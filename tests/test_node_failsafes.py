@@ -169,9 +169,9 @@ class SpyEstimator(TargetEstimator):
         super().__init__()
         self.calls = []
 
-    def update(self, t_fix, pos_ned_m, yaw_rad=None):
+    def update(self, t_fix, pos_ned_m, yaw_rad=None, **reported):
         self.calls.append((t_fix, tuple(pos_ned_m), yaw_rad))
-        return super().update(t_fix, pos_ned_m, yaw_rad)
+        return super().update(t_fix, pos_ned_m, yaw_rad, **reported)
 
 
 def _follow_target(t_ms, lat, lon, vel, caps, yaw=0.0):
@@ -187,7 +187,8 @@ def test_follow_target_is_preferred_and_an_unknown_heading_falls_back_to_the_cou
     from mpf_outer.node import NodeCore
     lp = Loop()
     spy = SpyEstimator()
-    node = NodeCore(_config(), lp.node.controller, spy)
+    # a node that fuses no reported field: the heading's choice alone (the velocities here jump)
+    node = NodeCore(_config(target_fields=()), lp.node.controller, spy)
     w = Wire(100, 1)
     lat, lon = int(41.1855e7), int(-8.7045e7)
     # position + velocity, no attitude: 1 m/s due east -> the course, 90 degrees
