@@ -27,21 +27,37 @@ Both mean flows have closed forms (with th = r dt, a = sin(th)/r, b = (1 - cos t
     cv:  v(dt) = v,           p(dt) = p + v dt,                  psi(dt) = psi + th
 
 so the EKF's prediction ``predict_x`` is exact for the mean and ``F`` is the exact
-Jacobian of that flow. The process noise is discretised for the actual step
-(Van Loan):  Q = int_0^dt e^{A s} G Qc G^T e^{A^T s} ds  from
-expm([[-A, G Qc G^T], [0, A^T]] dt), with A the continuous Jacobian at the start
-of the step (exact for "cv", where it equals the textbook q [[dt^3/3, dt^2/2],
-[dt^2/2, dt]] blocks; for "ct" exact for the linearisation, the error is
-O(r dt) of a small term).
+Jacobian of that flow. The process noise is discretised for the actual step along
+the mean trajectory, Q = int_0^dt Phi(dt, s) G Qc G^T Phi(dt, s)^T ds with Phi the
+exact Jacobian of the flow from s to dt, by Simpson's rule (:func:`process_noise`:
+exact for "cv", where it is the textbook q [[dt^3/3, dt^2/2], [dt^2/2, dt]] blocks;
+within 0.3 % for "ct" at dt = 1 s). :func:`discrete_process_noise` is the Van Loan
+form linearised at the start of the step, kept for reference: it is five times
+slower (a 12 x 12 matrix exponential) and no closer.
 
-``"imm"`` (the default) runs filterpy's IMMEstimator over two CT filters, a quiet
-one with ``accel_psd``/``yaw_accel_psd`` and a manoeuvre one with
-``imm_accel_psd``/``imm_yaw_accel_psd``, switching as a two-state Markov chain
-with mean sojourn times ``imm_quiet_s``/``imm_manoeuvre_s`` (the transition
-matrix is computed for the actual step, M = expm(Lambda dt)). filterpy's
-weighted sums know nothing of angles, so the models' yaws are unwrapped around
-the first model's before every mixing and wrapped after. Between fixes the
-output is sum_j mu_j f_j(x_j, t - t_fix) with the posterior mode probabilities.
+``"imm"`` (the default) runs an IMM over three CT filters, the manoeuvre detector:
+
+- quiet (``accel_psd``/``yaw_accel_psd``): a straight leg or a steady turn, which CT
+  predicts exactly; the fixes are averaged over minutes (the paper's circle);
+- onset (``imm_onset_*``): the start or the end of a turn, a yaw-rate step; within
+  its one-second stay the heading and the rate are re-learnt from the next fix;
+- manoeuvre (``imm_*``): a sustained change, a speed change or a slow turn.
+
+Modes switch as a continuous-time Markov chain, quiet -> onset (share
+``imm_onset_share``) or manoeuvre, each back to quiet, with mean sojourns
+``imm_quiet_s``/``imm_onset_s``/``imm_manoeuvre_s``; M(dt) = expm(Lambda dt) for the
+actual step (:class:`_ModeChain`). The mixing is the IMM's, x0_j = sum_i omega_ij x_i
+and P0_j = sum_i omega_ij (P_i + (x_i - x0_j)(x_i - x0_j)'), but for one rule (ours):
+while the other models' share 1 - omega_00 of the quiet model's prior is below
+``imm_mix_threshold``, the quiet model's prior is its own posterior. Without it the
+IMM feeds the quiet model a little of the onset model's covariance at every step, a
+process noise far above its own (bench, circle: yaw RMS 0.0028 -> 0.0114 rad); with
+it a real onset, where that share is ~1, still hands the quiet model the new rate.
+Mode likelihoods and probabilities are filterpy's IMMEstimator.update (each mode kept
+above 1e-6). filterpy's weighted sums know nothing of angles, so the models' yaws are
+unwrapped around the first model's before every mixing and wrapped after. Between
+fixes the output is sum_j mu_j f_j(x_j, t - t_fix) with the posterior mode
+probabilities. How these were chosen is at the end of this docstring.
 
 Measurements. A fix is the pose (position, optional heading) plus every other kinematic
 field the target reports, each with its own 1-sigma (``*_noise_*``), stacked into one
@@ -82,9 +98,10 @@ Fix handling (:meth:`TargetEstimator.update`):
   dropped, ``stats.fixes_stale``;
 - innovation outside the chi-square gate (Mahalanobis distance at the
   probability of a +-``gate_sigma`` 1-D interval, for the fix's dof, 2 to 8:
-  the whole measurement, fields included;
-  with the IMM a fix is accepted if any one model's prediction passes, so a
-  manoeuvre's first fixes reach the manoeuvre model):
+  the whole measurement, fields included; with the IMM a fix is accepted if
+  any one model's prediction passes, so a turn's first fix reaches the onset
+  model: the price is that a heading up to ~0.3 rad off passes the gate too,
+  through the onset model's wide heading prior):
   dropped, ``stats.fixes_rejected``; the filter is left exactly as it was.
   After ``max_consecutive_rejects`` rejections in a row the target is taken to
   really be elsewhere: the filter re-initialises from the last two rejected
@@ -143,8 +160,20 @@ model                      "imm"            meets the paper figures like "ct" wi
                                             (bench: 0.04 vs 0.13 m/s, no re-inits)
 imm_accel_psd              1e-3 m^2/s^3     manoeuvre model: 0.14 m/s walk in 20 s
 imm_yaw_accel_psd          1e-5 rad^2/s^3   manoeuvre model: 0.014 rad/s walk in 20 s
-imm_quiet_s                10000 s          manoeuvres are a priori rare ...
-imm_manoeuvre_s            300 s            ... and left on the evidence
+imm_onset_accel_psd        1e-3 m^2/s^3     onset model: as the manoeuvre model
+imm_onset_yaw_accel_psd    1e-2 rad^2/s^3   onset model: 0.1 rad/s (6 deg/s) of yaw-rate
+                                            step in its 1 s stay; 1e-1 detects no
+                                            faster and lets 50-degree heading glitches
+                                            through the gate
+imm_quiet_s                300 s            a turn every few minutes (10000 s: turns
+                                            detected a fix later)
+imm_onset_s                1.0 s            one fix: a step, not a state
+imm_manoeuvre_s            300 s            left on the evidence
+imm_onset_share            0.98             leaving quiet is mostly a turn's onset
+imm_mix_threshold          0.2              a false onset on the circle reaches a share
+                                            above 0.1 about once an hour (0.16 in
+                                            paper-dob3 seed 2: p95 0.46 m at 0.1), a real
+                                            one ~1 at its first fix
 timeout_s                  5.0 s            five missed 1 Hz fixes
 gate_sigma                 5.0              chi-square gate at the 5-sigma probability
                                             (1 - 5.7e-7): a Gaussian fix is never
@@ -154,12 +183,56 @@ reinit_gap_s               60.0 s           a minute of silence at 1 Hz
 init_speed_sigma_ms        3.0 m/s          a small vessel's speed range (prior of fix two)
 init_yaw_rate_sigma_rads   0.1 rad/s        6 deg/s, a hard turn of a small vessel
 =========================  ===============  ==============================================
+
+Manoeuvre detection: what was tried (issue 10). The two-model IMM (quiet + manoeuvre,
+imm_quiet_s 10000 s) is excellent on the circle but lags a zig-zag's turns by ~4 s at
+their start and end. Measured with ``bench/estimator.py`` (3 seeds; zig-zag: 1.2 m/s,
+90 degrees at 3 deg/s, the rate a step; fp95/fv95: p95 of the position / velocity error
+of points 25 m off the target in its frame) and in the full simulation of a 0.6 m/s
+zig-zag (the same turns, every 150-180 s; the three vehicles of paper-dob3 on 25 m
+circles; worst vehicle's MPF p95, mean of seeds 1-3; 0.018 m with the true target
+state, 0.26 m / 0.70 m with the truth 1 s / 2 s late)::
+
+                                     circle RMS            zig-zag (bench)                sim zig-zag
+                                     pos    vel    yaw     pos95  yaw95  fp95 fv95 lag    steps  ramps
+    two-model IMM (before)           .188  .0021  .0029    .857  .047   1.71  .72  4.0 s  2.34   2.13 (seeds 1-2)
+    manoeuvre yaw PSD 1e-3, 10 s     .199  .0037  .0062    .698  .029   1.14  .43  2.2 s  1.24   -    (seeds 1-2)
+    + onset-like: 1e-2 for 1 s       .192  .0042  .0075    .596  .026   1.03  .35  2.3 s   -     -
+    + hold (threshold 0.01)          .163  .0016  .0026    .596  .025   1.03  .33  2.2 s  1.07   -    (seeds 1-2)
+    two models, quiet 100 s, 1e-1    .243  .0056  .0073    .573  .029   1.06  .50  2.0 s  0.78   0.83 (seeds 1-2)
+    three models (kept)              .176  .0024  .0028    .617  .026   1.04  .38  2.1 s  1.03   1.01
+
+The last two-model line came nearest the simulation goal (<= 0.8 m) but fails the
+circle (yaw RMS 0.0073 > 0.005, the paper figure) and loses a speed change: the bench's
+0.5 -> 1.0 m/s ramp is gated out and re-initialised once a run, as a one-step onset
+model cannot follow a sustained acceleration; hence the third model, the old
+manoeuvre one, which takes 2 % of the departures from quiet. Also tried, all worse: the yaw-rate step as
+a discrete jump of P_rr at the start of the step instead of white noise (sim 0.86 /
+1.05); models never re-mixed from the quiet one (bench fp95 1.27); the manoeuvre
+model's yaw PSD 1e-4 (better with a reported rate on ramps, sim 0.71 m, worse from
+pose fixes, 0.95 / 1.21 m); imm_quiet_s 100 s (circle yaw 0.0037) and 1000 s
+(sim 1.02 m); thresholds 0.05 / 0.1 / 0.3 (the simulated zig-zag 0.87 / 0.84 / 1.06 m,
+but 0.1 left paper-dob3 seed 2 at p95 0.46 m, gamma spread 0.52 m, after one false
+onset); a hysteresis on the threshold (no better). With the kept model the paper
+scenarios all improved (paper-dob3 seeds 1-6 worst p95 0.28-0.40 -> 0.25-0.31 m).
+
+The detection delay is the limit: a 3 deg/s step moves the heading by 3 sigma of a
+1-degree fix in a second, so a turn is seen at the first fix after it in most cases
+and at the second in the rest; the truth itself 2 s late gives 0.70 m. From pose fixes
+alone the simulation's 0.8 m is not reached (1.03 m on steps, 1.01 m on ramps, from
+2.3 m). A reported rate of
+turn is seen at once (0.61 m on the steps, from 1.34 m; 0.79 m on the ramps, where the
+quiet and manoeuvre models lag a changing rate; a reported velocity alone: 0.83 m on
+the steps); the 0.3 m goal is below what 1 Hz fixes allow: their own delay costs
+0.26 m (the truth 1 s late), and a 1 m fix's position averaged over a 150 s leg is
+0.3-0.5 m off at p95.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+import sys
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -179,6 +252,7 @@ __all__ = [
     "continuous_jacobian",
     "discrete_process_noise",
     "predict_mean",
+    "process_noise",
     "transition_jacobian",
 ]
 
@@ -224,18 +298,29 @@ class EstimatorConfig:
     reinit_gap_s: float = 60.0
     init_speed_sigma_ms: float = 3.0
     init_yaw_rate_sigma_rads: float = 0.1
-    # IMM only. Manoeuvre model: velocity walk sqrt(q * 20 s) = 0.14 m/s and
-    # yaw-rate walk 0.014 rad/s over a 20 s manoeuvre (the bench's speed step
-    # and turn onset are of that size; 1e-2/1e-4 and 1e-4/1e-6 measured worse).
+    # IMM only (the bench figures behind these are in the module docstring).
+    # Manoeuvre model, for sustained changes (a speed change, a slow turn):
+    # velocity walk sqrt(q * 20 s) = 0.14 m/s and yaw-rate walk 0.014 rad/s
+    # over a 20 s manoeuvre (1e-2/1e-4 and 1e-4/1e-6 measured worse).
     imm_accel_psd: float = 1e-3
     imm_yaw_accel_psd: float = 1e-5
-    # Mean sojourn times: entering a manoeuvre is a priori rare (1e-4 per s)
-    # but a real one's innovations overturn that within a few fixes, while the
-    # rare switch keeps the noisy model from leaking into the quiet one on
-    # steady legs (3000 s -> 10000 s: circle position RMS 0.22 -> 0.20 m);
-    # leaving is decided by the evidence (mode back below 5 % within ~50 s).
-    imm_quiet_s: float = 10000.0
+    # Onset model, for the start and the end of a turn (a yaw-rate step): over
+    # its one-second stay the yaw rate may change by sqrt(q * 1 s) = 0.1 rad/s,
+    # so one fix after the step re-learns the heading and the rate.
+    imm_onset_accel_psd: float = 1e-3
+    imm_onset_yaw_accel_psd: float = 1e-2
+    # Mean sojourn times. Leaving the quiet model is a priori rare (one
+    # manoeuvre in 300 s), and goes to the onset model (imm_onset_share) or the
+    # manoeuvre model; the onset model lasts a step and returns to quiet, the
+    # manoeuvre model leaves on the evidence.
+    imm_quiet_s: float = 300.0
+    imm_onset_s: float = 1.0
     imm_manoeuvre_s: float = 300.0
+    imm_onset_share: float = 0.98
+    # The quiet model is mixed with the others only when their share of its
+    # prior reaches this: below it the IMM would still feed it a little of their
+    # covariance at every step, a process noise far above its own.
+    imm_mix_threshold: float = 0.2
 
     def __post_init__(self):
         for f in fields(self):
@@ -243,6 +328,15 @@ class EstimatorConfig:
             if name == "model":
                 if value not in MODELS:
                     raise ConfigError(f"estimator.model: must be one of {MODELS}, got {value!r}")
+            elif name in ("imm_onset_share", "imm_mix_threshold"):  # fractions: (0, 1] and [0, 1]
+                try:
+                    v = float(value)
+                except (TypeError, ValueError):
+                    raise ConfigError(f"estimator.{name}: expected a number, got {value!r}") from None
+                lo_open = name == "imm_onset_share"
+                if isinstance(value, bool) or not ((v > 0.0 if lo_open else v >= 0.0) and v <= 1.0):
+                    raise ConfigError(f"estimator.{name}: must be a number in {'(0' if lo_open else '[0'}, 1], got {value!r}")
+                object.__setattr__(self, name, v)
             elif name == "max_consecutive_rejects":
                 if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
                     raise ConfigError(f"estimator.max_consecutive_rejects: must be an integer >= 1, got {value!r}")
@@ -315,12 +409,17 @@ def _ct_coefficients(r: float, dt: float) -> tuple[float, float, float, float]:
 
 def predict_mean(x, dt: float, model: str = "ct") -> tuple[float, ...]:
     """The closed-form mean flow x(dt) of ``model`` ("ct" or "cv") from x (6 floats); yaw not wrapped."""
-    pn, pe, psi, vn, ve, r = (float(v) for v in x)
+    pn, pe, psi, vn, ve, r = x.tolist() if isinstance(x, np.ndarray) else map(float, x)
     if model == "cv":
         return (pn + vn * dt, pe + ve * dt, psi + r * dt, vn, ve, r)
-    a, b, _, _ = _ct_coefficients(r, dt)
     th = r * dt
     c, s = math.cos(th), math.sin(th)
+    if abs(th) < 1e-3:  # a = sin(th)/r, b = (1 - cos th)/r by their series (as _ct_coefficients)
+        th2 = th * th
+        a = dt * (1.0 - th2 / 6.0 + th2 * th2 / 120.0)
+        b = dt * th * (0.5 - th2 / 24.0 + th2 * th2 / 720.0)
+    else:
+        a, b = s / r, (1.0 - c) / r
     return (
         pn + a * vn - b * ve,  # p(dt) = p + [[a, -b], [b, a]] v
         pe + b * vn + a * ve,
@@ -333,7 +432,7 @@ def predict_mean(x, dt: float, model: str = "ct") -> tuple[float, ...]:
 
 def transition_jacobian(x, dt: float, model: str = "ct") -> np.ndarray:
     """F = d x(dt) / d x(0), the exact Jacobian of :func:`predict_mean`."""
-    F = np.eye(DIM_X)
+    F = _EYE.copy()
     F[IX_N, IX_VN] = F[IX_E, IX_VE] = dt
     F[IX_YAW, IX_R] = dt
     if model == "cv":
@@ -373,6 +472,37 @@ def discrete_process_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarr
     E = expm(M * dt)
     Phi = E[n:, n:].T  # Phi = e^{A dt}
     Q = Phi @ E[:n, n:]  # Q = Phi (Phi^-1 Q)
+    return 0.5 * (Q + Q.T)
+
+
+def process_noise(x, qc_diag, dt: float, model: str = "ct") -> np.ndarray:
+    """Q = int_0^dt Phi(dt, s) Qc Phi(dt, s)^T ds along the mean trajectory, by Simpson's rule.
+
+    Phi(dt, s) = F(x(s), dt - s) is the exact Jacobian (:func:`transition_jacobian`) of the
+    flow from s to dt at the mean x(s) = f(x, s); Qc = diag(qc_diag) with noise on v_n, v_e, r
+    only. Composite Simpson, exact for "cv" in one interval (the integrand is quadratic in s:
+    Q is the textbook q [[dt^3/3, dt^2/2], [dt^2/2, dt]] blocks); for "ct" (quartic in s
+    through dp/dr, and trigonometric in r s) over n = max(1, ceil(dt / 1.25 s),
+    ceil(|r| dt / 0.5)) intervals, within 0.8 % of the integral (0.3 % at dt = 1 s).
+    Unlike the Van Loan form of :func:`discrete_process_noise` it is linearised along the
+    turn rather than at its start, and it is five times cheaper than the 12 x 12 matrix
+    exponential.
+    """
+    if dt <= 0.0:
+        return np.zeros((DIM_X, DIM_X))
+    sq = np.sqrt(np.asarray(qc_diag, dtype=float)[IX_VN:])  # Qc = (G sq)(G sq)'
+    n = 1 if model == "cv" else max(1, math.ceil(dt / 1.25), math.ceil(abs(float(x[IX_R])) * dt / 0.5))
+    h = dt / (2 * n)
+    # Q = h/3 sum_k w_k B_k B_k' = (h/3) C C' with C = [sqrt(w_k) B_k], B_k = Phi(dt, s_k) G sq
+    cols = []
+    for k in range(2 * n):
+        w = 1.0 if k == 0 else (4.0 if k % 2 else 2.0)  # Simpson weights 1 4 2 4 ... 4 (1 at the end)
+        xs = x if k == 0 else predict_mean(x, k * h, model)
+        cols.append(transition_jacobian(xs, dt - k * h, model)[:, IX_VN:] * (math.sqrt(w) * sq))
+    C = np.hstack(cols)
+    Q = C @ C.T
+    Q[IX_VN:, IX_VN:] += np.diag(sq * sq)  # k = 2n: Phi(dt, dt) = I, weight 1
+    Q *= h / 3.0
     return 0.5 * (Q + Q.T)
 
 
@@ -494,7 +624,7 @@ class _MotionEKF(ExtendedKalmanFilter):
         super().__init__(dim_x=DIM_X, dim_z=3)
         self.model = model
         self.x = np.zeros(DIM_X)
-        self.Qc = np.diag([0.0, 0.0, 0.0, accel_psd, accel_psd, yaw_accel_psd])
+        self.qc_diag = (0.0, 0.0, 0.0, accel_psd, accel_psd, yaw_accel_psd)  # Qc = diag(qc_diag)
         self.dt = 0.0
         self.meas: _Measurement | None = None
 
@@ -503,36 +633,77 @@ class _MotionEKF(ExtendedKalmanFilter):
 
     def predict(self, u=0):
         self.F = transition_jacobian(self.x, self.dt, self.model)  # F = df/dx at x_{k-1}
-        A = continuous_jacobian(self.x, self.model)
-        self.Q = discrete_process_noise(A, self.Qc, self.dt)  # Q = int e^{As} G Qc G' e^{A's} ds
+        self.Q = process_noise(self.x, self.qc_diag, self.dt, self.model)  # Q = int Phi G Qc G' Phi' ds
         super().predict(u)  # x = f(x); P = F P F' + Q
         self.x[IX_YAW] = wrap_pi(float(self.x[IX_YAW]))
 
     @property
     def log_likelihood(self) -> float:
-        """log N(y; 0, S) of the last update, by Cholesky (filterpy's goes through scipy.stats, ~10x slower)."""
+        """log N(y; 0, S) of the last update from filterpy's S^-1 (its own goes through scipy.stats)."""
         if self._log_likelihood is None:
-            L = np.linalg.cholesky(self.S)  # S = L L'
-            w = np.linalg.solve(L, self.y)  # w = L^-1 y, so y' S^-1 y = w'w
-            log_det = 2.0 * float(np.sum(np.log(np.diag(L))))
-            self._log_likelihood = -0.5 * (float(w @ w) + log_det + len(self.y) * math.log(2.0 * math.pi))
+            sign, log_det = np.linalg.slogdet(self.S)
+            if sign <= 0.0:  # S not positive definite: this model explains nothing
+                self._log_likelihood = math.log(sys.float_info.min)
+            else:
+                d2 = float(self.y @ self.SI @ self.y)  # y' S^-1 y
+                self._log_likelihood = -0.5 * (d2 + float(log_det) + len(self.y) * math.log(2.0 * math.pi))
         return self._log_likelihood
 
     def update(self, z=None, **_):
-        """The Kalman update with ``self.meas`` (z, H, R); ``z`` is ignored (IMMEstimator passes it)."""
+        """The Kalman update with ``self.meas`` (z, H, R); ``z`` is ignored (IMMEstimator passes it).
+
+        filterpy's EKF.update, line for line, without its copies of z, x and P (a third of
+        its cost) and with numpy's inverse."""
         m = self.meas
-        H = m.H
-        # S = H P H' + R;  K = P H' S^-1;  x = x + K y;  P = (I - K H) P (I - K H)' + K R K'  (Joseph)
-        super().update(m.z, lambda x: H, lambda x: H @ x, R=m.R, residual=m.residual)
+        H, R = m.H, m.R
+        PHT = self.P @ H.T
+        self.S = H @ PHT + R  # S = H P H' + R
+        self.SI = np.linalg.inv(self.S)
+        self.K = PHT @ self.SI  # K = P H' S^-1
+        self.y = m.residual(m.z, H @ self.x)  # y = z - H x (heading wrapped)
+        self.x = self.x + self.K @ self.y  # x = x + K y
+        I_KH = _EYE - self.K @ H
+        self.P = I_KH @ self.P @ I_KH.T + self.K @ R @ self.K.T  # P = (I - K H) P (I - K H)' + K R K'  (Joseph)
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
         self.x[IX_YAW] = wrap_pi(float(self.x[IX_YAW]))
 
 
-def _markov_2state(dt: float, quiet_s: float, manoeuvre_s: float) -> np.ndarray:
-    """M = expm(Lambda dt) of the chain quiet <-> manoeuvre with mean sojourns quiet_s, manoeuvre_s."""
-    a, b = 1.0 / quiet_s, 1.0 / manoeuvre_s
-    s = a + b
-    e = math.exp(-s * dt)
-    return np.array([[(b + a * e) / s, a * (1.0 - e) / s], [b * (1.0 - e) / s, (a + b * e) / s]])
+class _ModeChain:
+    """The IMM's mode chain, quiet (0) <-> onset (1), quiet <-> manoeuvre (2), in continuous time (ours).
+
+    Generator (rows sum to zero; a = 1/imm_quiet_s, s = imm_onset_share)::
+
+        Lambda = [[-a,            a s,          a (1 - s)],
+                  [1/imm_onset_s, -1/imm_onset_s, 0       ],
+                  [1/imm_manoeuvre_s, 0,        -1/imm_manoeuvre_s]]
+
+    and the transition matrix over a step M(dt) = expm(Lambda dt). The chain is a tree,
+    hence reversible, so Lambda = V diag(lambda) V^-1 with real lambda, computed once:
+    M(dt) = V diag(exp(lambda dt)) V^-1 costs a few microseconds per step.
+    """
+
+    def __init__(self, c: "EstimatorConfig") -> None:
+        a, s = 1.0 / c.imm_quiet_s, c.imm_onset_share
+        self.generator = np.array([
+            [-a, a * s, a * (1.0 - s)],
+            [1.0 / c.imm_onset_s, -1.0 / c.imm_onset_s, 0.0],
+            [1.0 / c.imm_manoeuvre_s, 0.0, -1.0 / c.imm_manoeuvre_s],
+        ])
+        lam, V = np.linalg.eig(self.generator)
+        self._lam, self._V = lam.real, V.real
+        # (a chain that is not irreducible, imm_onset_share = 1, may have a repeated eigenvalue
+        # and no eigenbasis: then the matrix exponential at every step)
+        ok = np.all(np.abs(lam.imag) < 1e-12) and np.linalg.cond(self._V) < 1e8
+        self._V_inv = np.linalg.inv(self._V) if ok else None
+
+    def transition(self, dt: float) -> np.ndarray:
+        """M(dt) = V diag(exp(lambda dt)) V^-1, rows clipped at 0 and renormalised (rounding)."""
+        if self._V_inv is None:
+            M = expm(self.generator * dt)
+        else:
+            M = (self._V * np.exp(self._lam * dt)) @ self._V_inv
+        M = np.maximum(M, 0.0)
+        return M / M.sum(axis=1, keepdims=True)
 
 
 class TargetEstimator:
@@ -547,6 +718,7 @@ class TargetEstimator:
         self._R2 = self._R3[:2, :2]
         self._p_gate = math.erf(config.gate_sigma / math.sqrt(2.0))  # P(|N(0,1)| < gate_sigma)
         self._gate = {m: float(chi2.ppf(self._p_gate, m)) for m in (2, 3)}  # d^2 thresholds per dof
+        self._chain = _ModeChain(config) if config.model == "imm" else None
         self._clear()
 
     # -- state ---------------------------------------------------------------
@@ -742,11 +914,21 @@ class TargetEstimator:
     def _new_filters(self) -> list[_MotionEKF]:
         c = self.config
         if c.model == "imm":
-            return [
-                _MotionEKF("ct", c.accel_psd, c.yaw_accel_psd),
-                _MotionEKF("ct", c.imm_accel_psd, c.imm_yaw_accel_psd),
-            ]
+            return [_MotionEKF("ct", a, y) for a, y in self._imm_psds()]
         return [_MotionEKF(c.model, c.accel_psd, c.yaw_accel_psd)]
+
+    def _imm_psds(self) -> list[tuple[float, float]]:
+        """(accel_psd, yaw_accel_psd) of the IMM's models: quiet, onset, manoeuvre."""
+        c = self.config
+        return [
+            (c.accel_psd, c.yaw_accel_psd),
+            (c.imm_onset_accel_psd, c.imm_onset_yaw_accel_psd),
+            (c.imm_accel_psd, c.imm_yaw_accel_psd),
+        ]
+
+    def _transition(self, dt: float) -> np.ndarray:
+        """The IMM's mode transition matrix over ``dt``."""
+        return self._chain.transition(dt)
 
     def _initialise(self, t: float, z: np.ndarray, yaw: float | None, fields: _Fields | None = None) -> None:
         """Position and heading from the fix, velocity and yaw rate vague, then updated by ``fields``."""
@@ -764,14 +946,15 @@ class TargetEstimator:
         for f in self._filters:
             f.x, f.P = x0.copy(), P0.copy()
         if len(self._filters) > 1:
-            self._imm = IMMEstimator(self._filters, mu=[0.5, 0.5], M=_markov_2state(1.0, c.imm_quiet_s, c.imm_manoeuvre_s))
+            n = len(self._filters)
+            self._imm = IMMEstimator(self._filters, mu=[1.0 / n] * n, M=self._transition(1.0))
         if fields is not None:  # the reported velocity / rate on the vague prior, no gate
             meas = self._measurement(np.array([]), False, fields)
             for f in self._filters:
                 f.meas = meas
                 f.update()
             if self._imm is not None:
-                self._combine()
+                self._wrap_yaws()
         self._t_filter = self._t_pos = t
         self._n_since_init = 1
         self._rejected.clear()
@@ -801,12 +984,36 @@ class TargetEstimator:
         if self._imm is None:
             self._filters[0].predict()
             return
-        c = self.config
-        self._imm.M = _markov_2state(dt, c.imm_quiet_s, c.imm_manoeuvre_s)
+        self._imm.M = self._transition(dt)
         self._imm._compute_mixing_probabilities()  # cbar = mu M, omega for this dt
+        self._hold_quiet_model()
         self._unwrap_yaws()
-        self._imm.predict()  # mix, then each filter's predict (which re-wraps its yaw)
-        self._combine()
+        self._mix()
+        for f in self._filters:
+            f.predict()  # (re-wraps its yaw)
+        self._wrap_yaws()
+
+    def _hold_quiet_model(self) -> None:
+        """While the other models' share of the quiet model's prior is below ``imm_mix_threshold``,
+        that prior is the quiet model's own posterior: omega[:, 0] = e_0 (module docstring)."""
+        om = self._imm.omega
+        if 1.0 - om[0, 0] < self.config.imm_mix_threshold:
+            om[:, 0] = 0.0
+            om[0, 0] = 1.0
+
+    def _mix(self) -> None:
+        """The IMM's mixing step (filterpy's IMMEstimator.predict without the per-element loops):
+        x0_j = sum_i omega_ij x_i,  P0_j = sum_i omega_ij (P_i + (x_i - x0_j)(x_i - x0_j)')."""
+        W = self._imm.omega  # W[i, j] = P(model i at k-1 | model j at k)
+        X = np.array([f.x for f in self._filters])
+        Ps = np.array([f.P for f in self._filters])
+        X0 = W.T @ X
+        for j, f in enumerate(self._filters):
+            if W[j, j] == 1.0:
+                continue  # its own posterior (the held quiet model, or a model alone)
+            d = X - X0[j]
+            f.x = X0[j]
+            f.P = np.einsum("i,ikl->kl", W[:, j], Ps + d[:, :, None] * d[:, None, :])
 
     def _gated(self, meas: _Measurement) -> bool:
         """Chi-square gate on the predicted innovation; with the IMM, passing for any one model is enough."""
@@ -828,18 +1035,21 @@ class TargetEstimator:
             return
         self._unwrap_yaws()
         self._imm.update(meas.z)  # each filter's Joseph update, mode likelihoods, mu, combined x
-        self._imm.mu = np.maximum(self._imm.mu, 1e-6)  # keep both modes alive
+        self._imm.mu = np.maximum(self._imm.mu, 1e-6)  # keep every mode alive
         self._imm.mu /= self._imm.mu.sum()
         self._imm._compute_mixing_probabilities()
-        self._combine()
+        self._wrap_yaws()
 
-    def _combine(self) -> None:
-        """The IMM's combined x, P from yaws unwrapped around the first model's, then everything wrapped."""
-        self._unwrap_yaws()
-        self._imm._compute_state_estimate()  # x = sum mu_j x_j;  P = sum mu_j (P_j + (x_j - x)(x_j - x)')
-        self._imm.x[IX_YAW] = wrap_pi(float(self._imm.x[IX_YAW]))
+    def _wrap_yaws(self) -> None:
+        """Every model's yaw (and filterpy's combined one) back in [-pi, pi).
+
+        filterpy's combined ``x``, ``P`` are those of its last update (computed from yaws
+        unwrapped around the first model's); nothing reads them: :meth:`estimate` mixes the
+        models' own means."""
         for f in self._filters:
             f.x[IX_YAW] = wrap_pi(float(f.x[IX_YAW]))
+        if self._imm is not None:
+            self._imm.x[IX_YAW] = wrap_pi(float(self._imm.x[IX_YAW]))
 
     def _cache(self) -> None:
         self._means = [tuple(float(v) for v in f.x) for f in self._filters]
@@ -867,17 +1077,19 @@ class TargetEstimator:
         if len(self._means) == 1:
             pn, pe, psi, vn, ve, r = predict_mean(self._means[0], dt, model)
         else:
-            # IMM output: mode-probability weighted sum of the models' predictions
+            # IMM output: mode-probability weighted sum of the models' predictions, the
+            # yaws unwrapped around the first model's (sum mu = 1)
             ref = self._means[0][IX_YAW]
-            pn = pe = psi = vn = ve = r = 0.0
+            pn = pe = dpsi = vn = ve = r = 0.0
             for mu, mean in zip(self._mu, self._means):
-                m = predict_mean(mean, dt, model)
-                pn += mu * m[0]
-                pe += mu * m[1]
-                psi += mu * (ref + wrap_pi(m[2] - ref))
-                vn += mu * m[3]
-                ve += mu * m[4]
-                r += mu * m[5]
+                m0, m1, m2, m3, m4, m5 = predict_mean(mean, dt, model)
+                pn += mu * m0
+                pe += mu * m1
+                dpsi += mu * wrap_pi(m2 - ref)
+                vn += mu * m3
+                ve += mu * m4
+                r += mu * m5
+            psi = ref + dpsi
         return TargetEstimate(
             t=t,
             pos_ned_m=np.array((pn, pe)),

@@ -19,8 +19,10 @@ from mpf_outer.estimator import (
     continuous_jacobian,
     discrete_process_noise,
     predict_mean,
+    process_noise,
     transition_jacobian,
 )
+from mpf_outer.estimator import _ModeChain
 from mpf_outer.geometry import wrap_pi
 from sitl.target import StraightTarget
 
@@ -355,7 +357,10 @@ def test_position_only_fixes_leave_heading_to_the_prediction():
         assert est.update(t, p) is True
     e = est.estimate(309.0)
     assert e.yaw_rad == pytest.approx(wrap_pi(yaw_before + e.yaw_rate_rads * 10.0), abs=2e-3)
-    assert abs(wrap_pi(e.yaw_rad - truth.yaw(309.0))) < 0.01
+    # 10 s on the estimated rate: in this seed a heading fix 2.5 sigma off at t = 287 s made
+    # the quiet model take a share of the onset model's rate (0.001 rad/s off at 300 s), so
+    # 0.015 rad here; seeds 2-8 stay within 0.007 rad, as the two-model IMM did
+    assert abs(wrap_pi(e.yaw_rad - truth.yaw(309.0))) < 0.02
 
 
 def test_reset_forgets_the_track():
@@ -368,11 +373,16 @@ def test_reset_forgets_the_track():
 # -- the model, in closed form ----------------------------------------------------------------
 
 
+@pytest.mark.parametrize("form", ["van_loan", "simpson"])
 @pytest.mark.parametrize("dt", [0.4, 3.0])
-def test_process_noise_matches_the_cv_closed_form(dt):
+def test_process_noise_matches_the_cv_closed_form(dt, form):
     qa, qr = 2e-3, 3e-5
     Qc = np.diag([0.0, 0.0, 0.0, qa, qa, qr])
-    Q = discrete_process_noise(continuous_jacobian(np.zeros(6), "cv"), Qc, dt)
+    x = np.array([1.0, 2.0, 0.3, 0.8, -0.5, 0.07])  # "cv": Q does not depend on x
+    if form == "van_loan":
+        Q = discrete_process_noise(continuous_jacobian(x, "cv"), Qc, dt)
+    else:
+        Q = process_noise(x, np.diag(Qc), dt, "cv")
     block = np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])  # white-noise acceleration
     expected = np.zeros((6, 6))
     for i, j, q in ((0, 3, qa), (1, 4, qa), (2, 5, qr)):  # (p_n, v_n), (p_e, v_e), (psi, r)
@@ -433,6 +443,13 @@ def test_transition_jacobian_matches_finite_differences(model, r):
         ("yaw_rate_noise_rads", math.nan),
         ("sog_noise_ms", -0.1),
         ("cog_noise_rad", "wide"),
+        ("imm_onset_s", 0.0),
+        ("imm_onset_yaw_accel_psd", -1e-2),
+        ("imm_onset_share", 0.0),
+        ("imm_onset_share", 1.5),
+        ("imm_mix_threshold", -0.1),
+        ("imm_mix_threshold", 2.0),
+        ("imm_mix_threshold", True),
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(field, value):
@@ -681,8 +698,12 @@ _REFERENCE = pathlib.Path(__file__).parent / "data" / "estimator_pose_only_refer
 def pose_only_reference_run():
     """A zig-zag with position-only fixes, an outlier and a gap, default config.
 
-    tests/data/estimator_pose_only_reference.json was recorded from this run by the code
-    before the reported fields existed (commit a7c9c9d)."""
+    tests/data/estimator_pose_only_reference.json is this run recorded with the three-model
+    IMM (issue 10). Its first version, recorded from a7c9c9d before the reported fields
+    existed, was matched exactly by 870c202, which added them: a pose-only fix takes the
+    path it took; the IMM's redesign after it changed pose-only results on purpose.
+    Re-record (only for a deliberate change) with
+    ``python3 -c "import json, tests.test_estimator as t; print(json.dumps(t.pose_only_reference_run()))"``."""
     zz = StraightTarget(heading_rad=0.4, speed_ms=1.2,
                         turns=((100.0, 30.0, math.pi / 2), (250.0, 30.0, -math.pi / 2), (420.0, 30.0, math.pi / 2)))
     rng = np.random.default_rng(2024)
@@ -710,6 +731,7 @@ def pose_only_reference_run():
 def test_pose_only_fixes_match_the_recorded_reference():
     ref = json.loads(_REFERENCE.read_text())
     run = pose_only_reference_run()
+    assert len(ref["estimates"]) == 117 and ref["stats"]["fixes_applied"] == 580
     assert {k: run["stats"][k] for k in ref["stats"]} == ref["stats"]
     assert run["stats"]["fields_invalid"] == run["stats"]["fixes_untracked"] == 0
     assert [e is None for e in run["estimates"]] == [e is None for e in ref["estimates"]]
@@ -717,3 +739,149 @@ def test_pose_only_fixes_match_the_recorded_reference():
     want = np.array([e for e in ref["estimates"] if e is not None])
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)  # bit-identical on the recording machine
 
+
+
+# -- manoeuvre detection: the three-model IMM -------------------------------------------------
+
+
+def test_process_noise_follows_the_turn_within_the_quadrature():
+    """Simpson's rule against a fine midpoint sum of the same integral, CT, 1 s and a long gap."""
+    qd = (0.0, 0.0, 0.0, 1e-3, 1e-3, 1e-2)
+    sq = np.sqrt(np.array(qd[3:]))
+    x = np.array([0.0, 0.0, 0.3, 1.2, -0.4, 0.05])
+    for dt, tol in ((1.0, 4e-3), (7.0, 2e-3)):
+        n = 2000
+        fine = np.zeros((6, 6))
+        for k in range(n):
+            s = (k + 0.5) * dt / n
+            B = transition_jacobian(predict_mean(x, s), dt - s)[:, 3:] * sq
+            fine += B @ B.T * (dt / n)
+        Q = process_noise(x, qd, dt)
+        assert np.max(np.abs(Q - fine)) <= tol * np.max(np.abs(fine))
+        np.testing.assert_allclose(Q, Q.T, atol=0.0)
+        assert np.all(np.linalg.eigvalsh(Q) > -1e-15)
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.3, 1.0, 60.0])
+def test_mode_chain_is_the_matrix_exponential_of_its_generator(dt):
+    from scipy.linalg import expm
+
+    chain = _ModeChain(EstimatorConfig())
+    L = chain.generator
+    np.testing.assert_allclose(L.sum(axis=1), 0.0, atol=1e-15)
+    M = chain.transition(dt)
+    np.testing.assert_allclose(M, expm(L * dt), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(M.sum(axis=1), 1.0, rtol=1e-15)
+    c = EstimatorConfig()
+    assert L[0, 1] == pytest.approx(c.imm_onset_share / c.imm_quiet_s)  # quiet -> onset
+    assert L[1, 0] == pytest.approx(1.0 / c.imm_onset_s) and L[1, 2] == 0.0  # onset -> quiet only
+
+
+def test_the_quiet_model_keeps_its_own_prior_below_the_mixing_threshold():
+    """On the steady circle the quiet model's prediction is its own EKF prediction, bit for bit."""
+    est, truth, rng = converged(t_end=200.0)
+    q = est._filters[0]
+    lone = copy.deepcopy(q)
+    est._predict(1.0)
+    assert 1.0 - est._imm.omega[0, 0] == 0.0  # held
+    lone.dt = 1.0
+    lone.predict()
+    np.testing.assert_array_equal(q.x, lone.x)
+    np.testing.assert_array_equal(q.P, lone.P)
+    # with the IMM's own mixing (threshold 0) the others leak into it: on the yaw rate a
+    # thousand times the quiet model's own process noise in one step
+    cfg = EstimatorConfig(imm_mix_threshold=0.0)
+    est2, _, _ = converged(t_end=200.0, config=cfg)
+    lone2 = copy.deepcopy(est2._filters[0])
+    est2._predict(1.0)
+    lone2.dt = 1.0
+    lone2.predict()
+    leak = est2._filters[0].P[5, 5] - lone2.P[5, 5]
+    assert leak > 1e3 * cfg.yaw_accel_psd * 1.0
+
+
+def _zigzag(seed, fields=(), turns_at=(150.0, 300.0, 450.0), t_end=560, query_hz=1):
+    """A 1.2 m/s zig-zag, 90 degrees at 3 deg/s (rate steps), 1 Hz fixes 1 m / 1 deg (+ fields);
+    rows (t, truth, estimate) at ``query_hz`` from each fix to the next."""
+    turns = tuple((t0, 30.0, math.pi / 2 * (-1) ** k) for k, t0 in enumerate(turns_at))
+    zz = StraightTarget(heading_rad=0.3, speed_ms=1.2, turns=turns)
+    rng = np.random.default_rng(seed)
+    s, est, rows = zz.initial(0.0), TargetEstimator(), []
+    for k in range(t_end):
+        if k:
+            s = zz.step(s, 1.0)
+        p = np.asarray(s.pos_ned_m) + rng.normal(0.0, 1.0, 2)
+        y = wrap_pi(s.yaw_rad + rng.normal(0.0, math.radians(1.0)))
+        kw = {}
+        if "vel" in fields:
+            kw["vel_ned_ms"] = np.asarray(s.vel_ned_ms) + rng.normal(0.0, 0.1, 2)
+        if "rate" in fields:
+            kw["yaw_rate_rads"] = s.yaw_rate_rads + rng.normal(0.0, math.radians(0.5))
+        est.update(float(k), p, y, **kw)
+        for j in range(query_hz):
+            dt = j / query_hz
+            rows.append((k + dt, zz.step(s, dt) if j else s, est.estimate(k + dt)))
+    return rows, turns, est.stats
+
+
+def _half_rate_lags(rows, turns):
+    """Seconds from each onset / end of a turn until the rate estimate is past half the turn rate."""
+    lags = []
+    for t0, du, turn in turns:
+        sgn, half = math.copysign(1.0, turn), 0.5 * abs(turn) / du
+        for start, entering in ((t0, True), (t0 + du, False)):
+            for t, _, e in rows:
+                if t > start and (sgn * e.yaw_rate_rads >= half) == entering:
+                    lags.append(t - start)
+                    break
+    return lags
+
+
+def test_pose_fixes_alone_catch_a_turn_within_two_fixes():
+    """A 3 deg/s rate step: the two-model IMM took 4 s (bench), the onset model two fixes at most."""
+    for seed in (1, 2):
+        rows, turns, stats = _zigzag(seed)
+        lags = _half_rate_lags(rows, turns)
+        assert len(lags) == 6 and max(lags) <= 2.0
+        assert stats.fixes_rejected == 0 and stats.resets == 0
+        # and the heading is back within 3 degrees 5 s after each step
+        for t0, du, _ in turns:
+            for start in (t0, t0 + du):
+                for t, s, e in rows:
+                    if start + 5.0 <= t <= start + 10.0:
+                        assert abs(wrap_pi(e.yaw_rad - s.yaw_rad)) < math.radians(3.0)
+
+
+def test_a_measured_rate_step_is_taken_at_once_not_gated_out():
+    """With the yaw rate reported (0.5 deg/s), the step is a 6-sigma innovation: the onset model
+    takes it at the first fix (the two-model IMM rejected 5 fixes a run and re-initialised)."""
+    rows, turns, stats = _zigzag(4, fields=("vel", "rate"))
+    assert stats.fixes_rejected == 0 and stats.resets == 0
+    assert max(_half_rate_lags(rows, turns)) <= 1.0
+
+
+def test_a_heading_glitch_is_still_rejected():
+    est, truth, rng = converged(t_end=200.0)
+    t, p, y = truth.fix(200.0, rng)
+    assert est.update(t, p, y + 0.5) is False  # 29 degrees: outside every model's gate
+    assert est.stats.fixes_rejected == 1
+
+
+def _zigzag_velocity_errors(fields, seed=3):
+    """Velocity error norms at 10 Hz in the 5 s after each onset and each end of three turns."""
+    rows, turns, stats = _zigzag(seed, fields=fields, query_hz=10)
+    steps = [b for t0, du, _ in turns for b in (t0, t0 + du)]
+    errs = [np.linalg.norm(e.vel_ned_ms - s.vel_ned_ms) for t, s, e in rows if any(b <= t < b + 5.0 for b in steps)]
+    return np.array(errs), stats
+
+
+def test_zigzag_reported_rate_of_turn_cuts_the_velocity_error_at_a_turn():
+    """In the 5 s after a turn's onset or end the velocity lags the rate estimate; a reported rate
+    of turn (0.5 deg/s) halves that error (0.042 -> 0.019 m/s RMS in this seed). A reported
+    velocity alone (0.1 m/s) does not (0.053 m/s): one fix of it says less about a new turn
+    than the heading does, and 30 s of 1 m fixes as much as 30 of it."""
+    pose, _ = _zigzag_velocity_errors(())
+    rated, st = _zigzag_velocity_errors(("vel", "rate"))
+    assert st.resets == 0 and st.fields_invalid == 0 and st.fixes_rejected == 0
+    rms_pose, rms_rated = (math.sqrt(float(np.mean(e * e))) for e in (pose, rated))
+    assert rms_rated < 0.6 * rms_pose
