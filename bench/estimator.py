@@ -24,8 +24,12 @@ Reported fields (``--fields``): ``pose`` (position + heading, the paper's target
 Columns: ``pos``/``vel``/``yaw`` RMS and p95 of the error norms (m, m/s, rad, wrapped);
 ``on s``/``off s``: the lag of the yaw-rate estimate behind the truth at a turn's onset /
 end (from the truth's crossing half the turn rate to the estimate's, mean over the turns
-after the transient; zig-zags only); ``rej``/``reset`` the gate rejections and re-initialisations per run;
-``upd us``/``est us`` the mean wall time of one update() / estimate() call.
+after the transient; zig-zags only); ``fp95``/``fv95``: p95 of the worst position /
+velocity error of three formation points 25 m from the target, 120 degrees apart in its
+frame (p + R(psi) d and v + r S R(psi) d: where the vehicles are told to be and how fast
+it moves, what the MPF error sees); ``rej``/``reset`` the gate rejections and
+re-initialisations per run; ``upd us``/``est us`` the mean wall time of one update() /
+estimate() call.
 
 The baseline ``fd`` is the naive one: last fix position and heading, velocity from the
 finite difference of the last two fixes (1.41 m/s per axis, so 2.0 m/s as a vector norm).
@@ -69,6 +73,20 @@ ZIGZAG_TURNS = tuple(
     for k, t0 in enumerate((150.0, 320.0, 470.0, 650.0, 800.0, 990.0, 1130.0))
 )
 FIELDS = ("pose", "vel", "vel+rate", "cogsog")
+# formation points: a vehicle's place 25 m from the target, 120 degrees apart, in the target's frame
+FORMATION_RADIUS_M = 25.0
+_FP = FORMATION_RADIUS_M * np.array([[math.cos(a), math.sin(a)] for a in (0.0, 2.0 * math.pi / 3, -2.0 * math.pi / 3)])
+
+
+def formation_errors(e, p, yaw, v, r):
+    """Worst position and velocity error of the formation points: p + R(yaw) d, v + r S R(yaw) d."""
+    def points(pos, psi, vel, rate):
+        c, s = math.cos(psi), math.sin(psi)
+        d = _FP @ np.array([[c, s], [-s, c]])  # rows R(psi) d
+        return pos + d, vel + rate * np.stack([-d[:, 1], d[:, 0]], axis=1)
+    pe, ve = points(e.pos_ned_m, e.yaw_rad, e.vel_ned_ms, e.yaw_rate_rads)
+    pt, vt = points(p, yaw, v, r)
+    return float(np.max(np.linalg.norm(pe - pt, axis=1))), float(np.max(np.linalg.norm(ve - vt, axis=1)))
 
 
 def _profile(name: str):
@@ -184,7 +202,7 @@ def run(name: str, estimator_factory, seed: int, fields: str = "pose", tr=None):
     est = estimator_factory()
     k = 0
     last, prev = None, None
-    err, fd = ([], [], []), ([], [], [])
+    err, fd = ([], [], [], [], []), ([], [], [])
     t_ev, r_ev, r_tr = [], [], []
     t_upd = t_est = 0.0
     n_upd = n_est = 0
@@ -208,6 +226,9 @@ def run(name: str, estimator_factory, seed: int, fields: str = "pose", tr=None):
             err[0].append(np.linalg.norm(e.pos_ned_m - pos[i]))
             err[1].append(np.linalg.norm(e.vel_ned_ms - vel[i]))
             err[2].append(wrap_pi(e.yaw_rad - yaw[i]))
+            fp, fv = formation_errors(e, pos[i], yaw[i], vel[i], rate[i])
+            err[3].append(fp)
+            err[4].append(fv)
             t_ev.append(tk)
             r_ev.append(e.yaw_rate_rads)
             r_tr.append(rate[i])
@@ -216,13 +237,16 @@ def run(name: str, estimator_factory, seed: int, fields: str = "pose", tr=None):
             fd[1].append(np.linalg.norm((last[1] - prev[1]) / (last[0] - prev[0]) - vel[i]))
             fd[2].append(wrap_pi(last[2] - yaw[i]))
     lags = turn_lags(np.array(t_ev), np.array(r_ev), np.array(r_tr)) if name.startswith("zigzag") else (math.nan,) * 2
-    row = (*[v for e in err for v in _stats(e)], *lags)
+    row = (*[v for e in err[:3] for v in _stats(e)], *lags, _stats(err[3])[1], _stats(err[4])[1])
     fd_rms = tuple(_stats(e)[0] for e in fd)
     return row, fd_rms, est.stats, 1e6 * t_upd / max(n_upd, 1), 1e6 * t_est / max(n_est, 1)
 
 
 CONFIGS = {
     "imm (default)": EstimatorConfig(),
+    # ablations of the default's manoeuvre detection (see the estimator's docstring)
+    "imm no hold": EstimatorConfig(imm_mix_threshold=0.0),  # the IMM's own mixing into the quiet model
+    "imm quiet 1e4 s": EstimatorConfig(imm_quiet_s=10000.0),  # the old a-priori manoeuvre rate
     "ct quiet": EstimatorConfig(model="ct"),  # the IMM's quiet model alone (default PSDs)
     "ct 1e-5/1e-8": EstimatorConfig(model="ct", accel_psd=1e-5, yaw_accel_psd=1e-8),
     "ct 1e-3/1e-5": EstimatorConfig(model="ct", accel_psd=1e-3, yaw_accel_psd=1e-5),  # the manoeuvre model alone
@@ -242,7 +266,7 @@ def main(argv=None) -> int:
     print(f"after {T_TRANSIENT_S:.0f} s over {T_END_S - T_TRANSIENT_S:.0f} s at 10 Hz, mean of {args.seeds} "
           f"seeds; fixes 1 Hz, {POS_NOISE_M} m / 1 deg, {LATENCY_S} s latency")
     print(f"{'model':<18}{'fields':<9}{'scenario':<14}{'pos rms':>8}{'p95':>7}{'vel rms':>8}{'p95':>7}"
-          f"{'yaw rms':>8}{'p95':>7}{'on s':>6}{'off s':>6}{'rej':>5}{'reset':>6}{'upd us':>7}{'est us':>7}")
+          f"{'yaw rms':>8}{'p95':>7}{'on s':>6}{'off s':>6}{'fp95':>6}{'fv95':>6}{'rej':>5}{'reset':>6}{'upd us':>7}{'est us':>7}")
     fd_rows = {}
     for label in args.configs.split(","):
         cfg = CONFIGS[label]
@@ -255,7 +279,7 @@ def main(argv=None) -> int:
                     fd_rows.setdefault(sc, []).append(fd_rms)
                 m = np.mean(np.array(acc), axis=0)
                 print(f"{label:<18}{fl:<9}{sc:<14}{m[0]:>8.3f}{m[1]:>7.3f}{m[2]:>8.4f}{m[3]:>7.4f}{m[4]:>8.4f}"
-                      f"{m[5]:>7.4f}{m[6]:>6.1f}{m[7]:>6.1f}{m[8]:>5.1f}{m[9]:>6.1f}{m[10]:>7.0f}{m[11]:>7.1f}",
+                      f"{m[5]:>7.4f}{m[6]:>6.1f}{m[7]:>6.1f}{m[8]:>6.2f}{m[9]:>6.3f}{m[10]:>5.1f}{m[11]:>6.1f}{m[12]:>7.0f}{m[13]:>7.1f}",
                       flush=True)
     for sc in scenarios:
         m = np.mean(np.array(fd_rows[sc]), axis=0)
