@@ -83,7 +83,8 @@ angle. A caller that has the same GNSS velocity as both vx/vy and COG/SOG passes
 A reported field that is not a finite number of the right shape or is out of range
 (|v| > 30 m/s, |r| > 2 rad/s, SOG outside [0, 30] m/s, COG outside [-2 pi, 2 pi]) is
 dropped and counted in ``stats.fields_invalid`` (one per field), and the rest of the fix
-is used. A fix with only a pose takes exactly the path it took before the fields existed.
+is used. A fix with only a pose takes the code path of a fix before the fields existed
+(bit for bit the same results when they were added, commit 870c202).
 :meth:`TargetEstimator.update_kinematics` takes a message without a position (ATTITUDE's
 heading and yawspeed, a rate-of-turn or COG/SOG PGN): it is gated and applied like a fix,
 but never starts a track or keeps the estimate valid (that needs position fixes).
@@ -119,7 +120,7 @@ until two fixes have been applied (velocity unobservable from one). A fix
 without heading leaves the heading to the yaw-rate prediction (sigma pi if no
 heading has been seen yet).
 
-Gaps: the estimate is None once no fix has been accepted for ``timeout_s``.
+Gaps: the estimate is None once no position fix has been accepted for ``timeout_s``.
 When fixes resume within ``reinit_gap_s`` the filter continues: it predicts
 across the gap (the covariance grows by Q of the whole gap, widening the gate)
 and updates, so the velocity learnt before the gap is kept; if the target did
@@ -132,8 +133,9 @@ the last update to ``t`` (also slightly backwards), in plain floats: a few
 microseconds, no covariance, no mutation.
 
 Defaults (ours, the paper gives none), tuned on the paper's target (60 m
-circle clockwise at 0.5 m/s, 1 Hz fixes, 1 m / 1 degree noise) with
-``bench/estimator.py``; the reasons for the noise values are at the fields:
+circle clockwise at 0.5 m/s, 1 Hz fixes, 1 m / 1 degree noise) and on a zig-zag
+(the end of this docstring) with ``bench/estimator.py``; the reasons for the noise
+values are at the fields:
 
 =========================  ===============  ==============================================
 field                      default          why
@@ -157,7 +159,7 @@ accel_psd                  1e-8 m^2/s^3     quiet model: a steady turn, predicte
 yaw_accel_psd              1e-11 rad^2/s^3  quiet model, idem
 model                      "imm"            meets the paper figures like "ct" with the
                                             quiet PSDs, and keeps tracking a manoeuvre
-                                            (bench: 0.04 vs 0.13 m/s, no re-inits)
+                                            (bench: turns, a speed ramp, no re-inits)
 imm_accel_psd              1e-3 m^2/s^3     manoeuvre model: 0.14 m/s walk in 20 s
 imm_yaw_accel_psd          1e-5 rad^2/s^3   manoeuvre model: 0.014 rad/s walk in 20 s
 imm_onset_accel_psd        1e-3 m^2/s^3     onset model: as the manoeuvre model
