@@ -1,6 +1,7 @@
 """``mpf-fleet``: run fleets of CMPF vehicles.
 
     mpf-fleet sim SCENARIO [--seed N] [--duration S] [--json FILE] [--noise-free] [--true-target] [--out DIR]
+                  [--target-reports pose|velocity,yaw_rate]
     mpf-fleet paper [--seeds N] [--duration S] [--workers N] [--json FILE]
     mpf-fleet scenarios
     mpf-fleet demo [--out DIR] [--speedup X|max] [--wall-clock] [--duration S]
@@ -89,6 +90,9 @@ def cmd_sim(args) -> int:
     from .sim import simulate
 
     sc = load_scenario(args.scenario)
+    if args.target_reports is not None:  # before --noise-free, which zeroes the reports' noise too
+        sc = sc.with_overrides(patch={"target_fixes": {"reports": list(args.target_reports)},
+                                      "name": f"{sc.name}+reports={','.join(args.target_reports) or 'pose'}"})
     if args.seed is not None or args.duration is not None or args.noise_free:
         sc = sc.with_overrides(seed=args.seed, duration_s=args.duration, noise_free=args.noise_free)
     writer = None
@@ -508,6 +512,18 @@ def cmd_hub(args) -> int:
     return 0
 
 
+def _target_reports(text: str) -> tuple[str, ...]:
+    """``pose`` (the pose only) or a comma-separated list of what the target reports besides its pose."""
+    from sitl.target_link import REPORTS
+    names = tuple(r.strip() for r in text.split(",") if r.strip())
+    if names == ("pose",):
+        return ()
+    if not names or any(n not in REPORTS for n in names) or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"expected 'pose' or a comma-separated list of {', '.join(REPORTS)}, "
+                                         f"got {text!r}")
+    return names
+
+
 def _seed(text: str) -> int:
     try:
         v = int(text)
@@ -541,6 +557,10 @@ def _simulation_commands(sub) -> None:
     s.add_argument("--out", metavar="DIR", help="also write a run directory as `mpf-fleet run` does: plots, "
                                                 "truth.csv, node<id>.csv, metrics.json, run.json, fleet.toml "
                                                 "(`mpf-fleet report DIR` and `plot DIR` read it)")
+    s.add_argument("--target-reports", type=_target_reports, metavar="pose|velocity,yaw_rate",
+                   help="what the target reports besides its pose, overriding [target_fixes] reports: 'pose' "
+                        "for its pose only, else a list (the noise is [target_fixes]'s, the nodes fuse what "
+                        "[node] target_fields names); pose-only vs reported on the same scenario")
     s.add_argument("--no-progress", action="store_true", help="no progress bar (shown on a terminal only)")
     s.set_defaults(func=cmd_sim)
     pp = sub.add_parser("paper", help="reproduce the paper's experiments over many seeds and check its claims")

@@ -302,9 +302,11 @@ class EstimatorConfig:
     init_yaw_rate_sigma_rads: float = 0.1
     # IMM only (the bench figures behind these are in the module docstring).
     # Manoeuvre model, for sustained changes (a speed change, a slow turn):
-    # velocity walk sqrt(q * 20 s) = 0.14 m/s and yaw-rate walk 0.014 rad/s
-    # over a 20 s manoeuvre (1e-2/1e-4 and 1e-4/1e-6 measured worse).
-    imm_accel_psd: float = 1e-3
+    # velocity walk sqrt(q * 10 s) = 0.32 m/s and yaw-rate walk 0.01 rad/s
+    # over a 10 s manoeuvre, so a boat stopping at 0.1 m/s^2 is followed
+    # (1e-3, the zig-zag's choice, lags it by 10 s; 3e-2 spikes the circle's
+    # velocity; a yaw PSD of 1e-4 or 1e-6 measured worse).
+    imm_accel_psd: float = 1e-2
     imm_yaw_accel_psd: float = 1e-5
     # Onset model, for the start and the end of a turn (a yaw-rate step): over
     # its one-second stay the yaw rate may change by sqrt(q * 1 s) = 0.1 rad/s,
@@ -318,7 +320,7 @@ class EstimatorConfig:
     imm_quiet_s: float = 300.0
     imm_onset_s: float = 1.0
     imm_manoeuvre_s: float = 300.0
-    imm_onset_share: float = 0.98
+    imm_onset_share: float = 0.8  # 0.98 (turns only) leaves a speed change undetected for 7 s
     # The quiet model is mixed with the others only when their share of its
     # prior reaches this: below it the IMM would still feed it a little of their
     # covariance at every step, a process noise far above its own.

@@ -695,6 +695,10 @@ def test_counters_account_for_every_call_with_fields():
 _REFERENCE = pathlib.Path(__file__).parent / "data" / "estimator_pose_only_reference.json"
 
 
+# the defaults the reference was recorded with (three-model IMM before the speed-change retune)
+REFERENCE_CONFIG = EstimatorConfig(imm_accel_psd=1e-3, imm_onset_share=0.98)
+
+
 def pose_only_reference_run():
     """A zig-zag with position-only fixes, an outlier and a gap, default config.
 
@@ -702,13 +706,15 @@ def pose_only_reference_run():
     IMM (issue 10). Its first version, recorded from a7c9c9d before the reported fields
     existed, was matched exactly by 870c202, which added them: a pose-only fix takes the
     path it took; the IMM's redesign after it changed pose-only results on purpose.
-    Re-record (only for a deliberate change) with
+    The run pins the defaults it was recorded with (:data:`REFERENCE_CONFIG`: the manoeuvre
+    model's PSD and share were retuned for speed changes afterwards), so it checks the code
+    path, not the defaults. Re-record (only for a deliberate change) with
     ``python3 -c "import json, tests.test_estimator as t; print(json.dumps(t.pose_only_reference_run()))"``."""
     zz = StraightTarget(heading_rad=0.4, speed_ms=1.2,
                         turns=((100.0, 30.0, math.pi / 2), (250.0, 30.0, -math.pi / 2), (420.0, 30.0, math.pi / 2)))
     rng = np.random.default_rng(2024)
     s = zz.initial(0.0)
-    est = TargetEstimator()
+    est = TargetEstimator(REFERENCE_CONFIG)
     out = []
     for k in range(600):
         t = float(k)

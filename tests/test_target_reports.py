@@ -343,6 +343,22 @@ def test_true_target_separates_the_estimate_s_error_from_the_control_s(tmp_path,
     assert worst(true) < 0.1 and worst(true) < 0.05 * worst(est)
 
 
+def test_target_reports_switches_what_the_target_reports_on_the_same_scenario(tmp_path, capsys):
+    from fleet.cli import main
+
+    f = _fleet_file(tmp_path, ZIGZAG + 'reports = ["velocity", "yaw_rate"]\n')
+    rep_json, pose_json = tmp_path / "rep.json", tmp_path / "pose.json"
+    assert _sim_cli(f, "--json", str(rep_json)) == 0
+    assert _sim_cli(f, "--target-reports", "pose", "--json", str(pose_json)) == 0
+    rep, pose = json.loads(rep_json.read_text()), json.loads(pose_json.read_text())
+    assert pose["scenario"].endswith("+reports=pose") and "+reports" not in rep["scenario"]
+    worst = lambda m: max(v["mpf_error_p95_m"] for v in m["vehicles"].values())     # noqa: E731
+    assert worst(rep) < 0.8 * worst(pose)     # a turn's start is seen in the reported rate at once
+    with pytest.raises(SystemExit) as e:
+        main(["sim", f, "--target-reports", "velocity,heading"])
+    assert e.value.code == 2 and "expected 'pose' or a comma-separated list of velocity, yaw_rate" in capsys.readouterr().err
+
+
 def test_out_writes_a_run_directory_that_report_and_plot_read(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     from fleet.cli import main
