@@ -614,13 +614,11 @@ def test_the_target_scenarios_load_with_the_paper_dob3_fleet_and_sea(name):
     dob3 = load_scenario("paper-dob3")
     pose_only = dataclasses.replace(sc.fixes, reports=(), velocity_noise_ms=0.1, yaw_rate_noise_dps=0.1)
     assert pose_only == dob3.fixes and (sc.fixes.pos_noise_m, sc.fixes.heading_noise_deg) == (1.0, 1.0)
-    if name == "stop-and-go":  # reports its velocity and rate of turn, the nodes told their noise
-        assert sc.fixes.reports == ("velocity", "yaw_rate")
-        assert (sc.fixes.velocity_noise_ms, sc.fixes.yaw_rate_noise_dps) == (0.05, 0.2)
-        assert (sc.nodes.estimator.vel_noise_ms, sc.nodes.estimator.yaw_rate_noise_rads) == \
-            pytest.approx((0.05, math.radians(0.2)), rel=1e-3)
-    else:
-        assert sc.fixes.reports == ()
+    assert sc.fixes.reports == (("velocity", "yaw_rate") if name == "stop-and-go" else ())
+    # what the target reports (or would, with --target-reports) has one noise, and the nodes know it
+    assert (sc.fixes.velocity_noise_ms, sc.fixes.yaw_rate_noise_dps) == (0.05, 0.2)
+    assert (sc.nodes.estimator.vel_noise_ms, sc.nodes.estimator.yaw_rate_noise_rads) == \
+        pytest.approx((0.05, math.radians(0.2)), rel=1e-3)
     assert sc.current_spec == dob3.current_spec == {"type": "constant", "speed_ms": 0.25, "direction_deg": 45.0}
     assert sc.origin == dob3.origin and sc.communication == dob3.communication
     for v, w in zip(sc.vehicles, dob3.vehicles):
