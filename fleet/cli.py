@@ -179,6 +179,8 @@ def _finish(out, record, args) -> int:
         metrics["run"] = {k: record.get(k) for k in ("clock", "speedup", "speedup_reached", "wall_s", "healthy",
                                                      "problems", "exit_codes")}
         metrics["truth"] = result.counters.get("truth", "sitl")
+        if "target_input" in record:                # mpf-fleet sim --out's record: estimate or truth
+            metrics["target_input"] = record["target_input"]
         if metrics["setpoints_nan"] or metrics["setpoints_out_of_limits"]:
             problems.append("NaN or out-of-limit setpoints in the logs")
         (Path(out) / "metrics.json").write_text(json.dumps(metrics, indent=2))

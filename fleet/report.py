@@ -203,7 +203,15 @@ def load_run(run_dir) -> SimResult:
     return SimResult(scenario=scn, trace=trace, vehicle_ids=ids, setpoints=int(counts[0]),
                      setpoints_out_of_limits=int(counts[1]), setpoints_nan=int(counts[2]),
                      wall_s=float(meta.get("wall_s", float("nan"))),
-                     counters={"truth": "sitl" if truth is not None else "node estimates"})
+                     counters={"truth": _truth_source(meta, truth)})
+
+
+def _truth_source(meta: dict, truth) -> str:
+    """Where the run directory's truth came from: the SITL's log, the in-process simulation's
+    (``mpf-fleet sim --out``), or none (the nodes' own estimates)."""
+    if truth is None:
+        return "node estimates"
+    return "in-process simulation" if meta.get("clock") == "in-process" else "sitl"
 
 
 def _select(trace: Trace, rows) -> Trace:

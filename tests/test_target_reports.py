@@ -384,6 +384,7 @@ def test_out_writes_a_run_directory_that_report_and_plot_read(tmp_path, capsys):
     assert main(["report", str(out)]) == 0                     # recomputed from the CSVs, as for a MAVLink run
     assert "plots: trajectories.png" in capsys.readouterr().out
     rep = json.loads((out / "metrics.json").read_text())
+    assert rep["truth"] == sim["truth"] == "in-process simulation" and rep["target_input"] == "estimate"
     assert rep["setpoints"] == sim["setpoints"] == 6000 and rep["setpoints_out_of_limits"] == 0
     for vid, v in sim["vehicles"].items():
         assert rep["vehicles"][vid]["mpf_error_p95_m"] == pytest.approx(v["mpf_error_p95_m"], abs=0.01)
