@@ -31,6 +31,9 @@ it moves, what the MPF error sees); ``rej``/``reset`` the gate rejections and
 re-initialisations per run; ``upd us``/``est us`` the mean wall time of one update() /
 estimate() call.
 
+``told (floor)`` is the detection floor (:class:`ToldTheManoeuvres`): a CT filter told by the truth
+when each manoeuvre happens; the gap between it and the default is the cost of detecting them.
+
 The baseline ``fd`` is the naive one: last fix position and heading, velocity from the
 finite difference of the last two fixes (1.41 m/s per axis, so 2.0 m/s as a vector norm).
 """
@@ -38,6 +41,7 @@ finite difference of the last two fixes (1.41 m/s per axis, so 2.0 m/s as a vect
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -242,6 +246,40 @@ def run(name: str, estimator_factory, seed: int, fields: str = "pose", tr=None):
     return row, fd_rms, est.stats, 1e6 * t_upd / max(n_upd, 1), 1e6 * t_est / max(n_est, 1)
 
 
+class ToldTheManoeuvres(TargetEstimator):
+    """The detection floor: one CT filter with the quiet PSDs, told by the truth when the target's
+    yaw rate or speed changes between two fixes, and then given a yaw-acceleration PSD of
+    :attr:`TURN_YAW_PSD` and the manoeuvre model's acceleration PSD (``imm_accel_psd``) for that
+    step. No estimator can detect a manoeuvre sooner than this one is told of it, so what it leaves
+    is what 1 Hz fixes of this noise allow with these models."""
+
+    # the best of 1e-4, 3e-4, 1e-3, 1e-2 on zigzag-smooth, pose-only and vel+rate alike (fp95
+    # 0.91 / 0.86 / 0.92 / 1.15 m from pose fixes); the IMM's onset model needs 1e-2 for a rate step
+    TURN_YAW_PSD = 3e-4
+
+    def __init__(self, config: EstimatorConfig, tr):
+        super().__init__(dataclasses.replace(config, model="ct"))
+        self._told, self._tr, self._t_last = config, tr, None
+
+    def update(self, t_fix, *args, **kwargs):
+        t, _, _, vel, rate = self._tr
+        if self._t_last is not None and self._filters:
+            sel = (t > self._t_last - 1e-9) & (t <= t_fix + 1e-9)
+            turn = sel.any() and np.ptp(rate[sel]) > 1e-9
+            speed = sel.any() and np.ptp(np.hypot(vel[sel, 0], vel[sel, 1])) > 1e-9
+            c = self._told
+            q_a = c.imm_accel_psd if speed else c.accel_psd
+            self._filters[0].qc_diag = (0.0, 0.0, 0.0, q_a, q_a, self.TURN_YAW_PSD if turn else c.yaw_accel_psd)
+        self._t_last = t_fix
+        return super().update(t_fix, *args, **kwargs)
+
+
+def _factory(label: str, cfg: EstimatorConfig, tr):
+    if label == "told (floor)":
+        return lambda: ToldTheManoeuvres(cfg, tr)
+    return lambda: TargetEstimator(cfg)
+
+
 CONFIGS = {
     "imm (default)": EstimatorConfig(),
     # ablations of the default's manoeuvre detection (see the estimator's docstring)
@@ -251,16 +289,27 @@ CONFIGS = {
     "ct 1e-5/1e-8": EstimatorConfig(model="ct", accel_psd=1e-5, yaw_accel_psd=1e-8),
     "ct 1e-3/1e-5": EstimatorConfig(model="ct", accel_psd=1e-3, yaw_accel_psd=1e-5),  # the manoeuvre model alone
     "cv 1e-4/1e-8": EstimatorConfig(model="cv", accel_psd=1e-4, yaw_accel_psd=1e-8),
+    "told (floor)": EstimatorConfig(),  # ToldTheManoeuvres: the default's PSDs, the truth's timing
 }
 
 
 def main(argv=None) -> int:
+    global VEL_NOISE_MS, RATE_NOISE_RADS  # --reported-noise sets them for make_fixes
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3, help="Monte Carlo runs per cell (seeds 0..N-1)")
     ap.add_argument("--scenarios", default="circle,manoeuvre,crab,gap,zigzag,zigzag-smooth")
     ap.add_argument("--configs", default=",".join(CONFIGS), help="labels of CONFIGS")
     ap.add_argument("--fields", default="pose", help=f"reported fields, of {FIELDS}")
+    ap.add_argument("--reported-noise", metavar="VEL_MS,RATE_DPS",
+                    help=f"the reported velocity's and rate's 1-sigma, in the fixes and every config's estimator "
+                         f"(default {VEL_NOISE_MS},{math.degrees(RATE_NOISE_RADS):g}; the target scenarios' 0.05,0.2)")
     args = ap.parse_args(argv)
+    configs = dict(CONFIGS)
+    if args.reported_noise:
+        vel, rate = (float(x) for x in args.reported_noise.split(","))
+        VEL_NOISE_MS, RATE_NOISE_RADS = vel, math.radians(rate)
+        configs = {k: dataclasses.replace(c, vel_noise_ms=vel, yaw_rate_noise_rads=math.radians(rate))
+                   for k, c in configs.items()}
     scenarios, fields = args.scenarios.split(","), args.fields.split(",")
     truths = {sc: truth(sc) for sc in scenarios}
     print(f"after {T_TRANSIENT_S:.0f} s over {T_END_S - T_TRANSIENT_S:.0f} s at 10 Hz, mean of {args.seeds} "
@@ -269,12 +318,12 @@ def main(argv=None) -> int:
           f"{'yaw rms':>8}{'p95':>7}{'on s':>6}{'off s':>6}{'fp95':>6}{'fv95':>6}{'rej':>5}{'reset':>6}{'upd us':>7}{'est us':>7}")
     fd_rows = {}
     for label in args.configs.split(","):
-        cfg = CONFIGS[label]
+        cfg = configs[label]
         for fl in fields:
             for sc in scenarios:
                 acc = []
                 for seed in range(args.seeds):
-                    row, fd_rms, st, us_upd, us_est = run(sc, lambda: TargetEstimator(cfg), seed, fl, truths[sc])
+                    row, fd_rms, st, us_upd, us_est = run(sc, _factory(label, cfg, truths[sc]), seed, fl, truths[sc])
                     acc.append((*row, st.fixes_rejected, st.resets, us_upd, us_est))
                     fd_rows.setdefault(sc, []).append(fd_rms)
                 m = np.mean(np.array(acc), axis=0)
