@@ -218,6 +218,15 @@ but 0.1 left paper-dob3 seed 2 at p95 0.46 m, gamma spread 0.52 m, after one fal
 onset); a hysteresis on the threshold (no better). With the kept model the paper
 scenarios all improved (paper-dob3 seeds 1-6 worst p95 0.28-0.40 -> 0.25-0.31 m).
 
+Speed changes (stop-and-go: 1 m/s to rest at 0.1 m/s^2 and back, twice): with the manoeuvre
+model at 1e-3 and 2 % of the departures, a stop went unseen for ~7 s (the velocity error
+reached 0.9 m/s, the position 4 m; sim worst p95 3.08 m from pose fixes, seeds 1-5). Its PSD
+1e-2 (1.98 m), 3e-2 (1.84 m), 1e-2 with a fifth of the departures (kept: 1.84 m; the zig-zag
+0.99 -> 0.96 m, paper-dob3 0.26 m, the circle's velocity RMS 0.0024 -> 0.0040 m/s) and 3e-2
+with half (1.83 m, but the circle's velocity RMS 0.0084 m/s: false manoeuvres). A stop is seen
+only once the fixes have drifted from the prediction, 0.05 t^2 m after t s; a reported velocity
+sees it at once (0.53 m).
+
 The detection delay is the limit: a 3 deg/s step moves the heading by 3 sigma of a
 1-degree fix in a second, so a turn is seen at the first fix after it in most cases
 and at the second in the rest; the truth itself 2 s late gives 0.70 m. From pose fixes
@@ -227,7 +236,10 @@ turn is seen at once (0.61 m on the steps, from 1.34 m; 0.79 m on the ramps, whe
 quiet and manoeuvre models lag a changing rate; a reported velocity alone: 0.83 m on
 the steps); the 0.3 m goal is below what 1 Hz fixes allow: their own delay costs
 0.26 m (the truth 1 s late), and a 1 m fix's position averaged over a 150 s leg is
-0.3-0.5 m off at p95.
+0.3-0.5 m off at p95. ``bench/estimator.py``'s detection floor (a CT filter told by the truth
+when each manoeuvre happens) measures it: formation-point p95 on the smooth zig-zag 0.86 m from
+pose fixes (the IMM 1.12 m) and 0.49 m with the reported velocity and rate at 0.05 m/s and
+0.2 deg/s (the IMM 0.62 m).
 """
 
 from __future__ import annotations
