@@ -275,6 +275,10 @@ def cmd_run(args) -> int:
     speedup = _run_speedup(args.speedup if args.speedup is not None else scn.speedup, args.wall_clock)
     print(f"{scn.name}: {len(scn.vehicles)} vehicles and the target in the SITL, one node per vehicle, MAVLink on "
           f"127.0.0.1; {duration:.0f} s simulated, {_clock_words(speedup, args.wall_clock)}")
+    tl = scn.target_link
+    if tl.source == "nmea2000":
+        print(f"the nodes take the target from NMEA 2000 on {tl.n2k_interface}:{tl.n2k_channel}, where the SITL "
+              f"publishes it (and on MAVLink, which they do not listen to)")
     record = run_loopback(scn, out, speedup=speedup, duration_s=duration, progress=not args.no_progress,
                           lockstep=not args.wall_clock)
     _say_ran(record)
@@ -380,6 +384,7 @@ def cmd_sitl(args) -> int:
         print(f"{kind} sysid {ep.sysid:3d} on udp {ep.bind_host}:{ep.port}", flush=True)
     if args.lockstep and server.hub is not None:
         print(f"hub on udp {args.bind}:{server.hub.port}", flush=True)
+    n2k = _target_on_n2k(scn, eps, server)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
     if args.lockstep:
@@ -397,11 +402,13 @@ def cmd_sitl(args) -> int:
     def on_tick(t_sim):
         if not args.lockstep:
             apply_events(t_sim)
+        if not args.lockstep and n2k is not None:
+            n2k(t_sim)
         if truth is not None:
             truth(t_sim)
     try:
         if args.lockstep:
-            server.run(duration_s=args.duration, before_tick=apply_events, on_tick=on_tick)
+            server.run(duration_s=args.duration, before_tick=apply_events, on_tick=on_tick, on_advance=n2k)
         else:
             server.run(duration_s=args.duration, on_tick=on_tick, clock_start_unix=args.clock_start)
     finally:
@@ -409,11 +416,36 @@ def cmd_sitl(args) -> int:
         if truth is not None:
             truth.close()
         status = server.status()
+        if n2k is not None:
+            n2k.close()
+            status["nmea2000"] = n2k.status()
         if args.log_dir:
             with open(os.path.join(args.log_dir, "sitl.json"), "w") as fh:
                 json.dump(status, fh, indent=1)
         print(f"sitl: {_status_line(status)}", flush=True)
     return 0
+
+
+def _target_on_n2k(scn, eps, server):
+    """The target's fixes also on the fleet file's NMEA 2000 bus when its nodes take them from there
+    (``[target] source = "nmea2000"``: the one schema for both sides), or None. The target is still
+    served on MAVLink too; a bus that cannot be opened is the SITL's one-line error."""
+    from sitl.target_link import TargetBroadcaster
+
+    tl = scn.target_link
+    target = next((ep.entity for ep in eps if isinstance(ep.entity, TargetBroadcaster)), None)
+    if tl.source != "nmea2000" or target is None:
+        return None
+    from sitl.nmea2000 import TargetOnN2k
+
+    try:
+        n2k = TargetOnN2k(target, tl.n2k_interface, tl.n2k_channel)
+    except Exception as exc:                 # python-can raises its own error types per interface
+        server.close()
+        raise MpfError(f"target.n2k_interface/n2k_channel: cannot open the NMEA 2000 bus "
+                       f"{tl.n2k_interface}:{tl.n2k_channel}: {exc}") from None
+    print(f"target  NMEA 2000 on {n2k.url}", flush=True)
+    return n2k
 
 
 def _sitl_server(args, eps):
@@ -430,13 +462,15 @@ def _sitl_server(args, eps):
 
 
 def _status_line(st: dict) -> str:
+    n2k = st.get("nmea2000")
+    bus = f"; NMEA 2000 {n2k['bus']}: {n2k['fixes_sent']} fixes sent, {n2k['errors']} refused" if n2k else ""
     if st["clock"] == "lockstep":
         missed = {k: v for k, v in st["timeouts"].items() if v}
         return (f"lockstep, {st['t_sim_s']:.1f} s simulated in {st['ticks']} ticks, {st['wall_s']:.1f} s wall "
                 f"({st['speedup_reached']}x, {st['speedup_possible']}x without the ceiling); ticks that went on "
-                f"without a node: {missed or 'none'}")
+                f"without a node: {missed or 'none'}{bus}")
     return (f"wall clock at {st['speedup']:g}x, {st['t_sim_s']:.1f} s simulated; late loop turns {st['late_ticks']} "
-            f"of {st['ticks']} (longest gap {st['max_gap_s']:.2f} s simulated)")
+            f"of {st['ticks']} (longest gap {st['max_gap_s']:.2f} s simulated){bus}")
 
 
 def _read_faults(path: str) -> dict:

@@ -64,7 +64,7 @@ def free_udp_block(n: int, attempts: int = 200) -> int:
 
 def fleet_with_links(scn: Scenario, duration_s: float, vehicle_url, mesh_url: str, target_url: str) -> dict:
     """The fleet file of ``scn`` for ``duration_s``, vehicle ``k`` at ``vehicle_url(k)``, the nodes' mesh
-    and the target at theirs, the nodes engaging by themselves."""
+    and the target at theirs (unless they take it from NMEA 2000), the nodes engaging by themselves."""
     d = copy.deepcopy(scn.source)
     d["duration_s"] = duration_s
     if d.get("transient_s", 0.0) >= duration_s:
@@ -72,7 +72,8 @@ def fleet_with_links(scn: Scenario, duration_s: float, vehicle_url, mesh_url: st
     for k, v in enumerate(d["vehicles"]):
         v["connection"] = vehicle_url(k)
     d.setdefault("communication", {})["connection"] = mesh_url
-    d.setdefault("target", {})["connection"] = target_url
+    if scn.target_link.source != "nmea2000":     # else the nodes hear it on its bus only (not twice)
+        d.setdefault("target", {})["connection"] = target_url
     d.setdefault("node", {}).setdefault("auto_engage", True)
     return d
 
@@ -248,7 +249,8 @@ def _start_processes(fl: Fleet, scn: Scenario, fleet_file: Path, base: int, hub:
 def build_as_the_processes_will(fleet_file: Path, events=()) -> None:
     """What the SITL and every node will build from ``fleet_file`` (and the SITL from ``events``), built
     here first: a file a MAVLink run cannot take (no ``[origin]``, an ``external`` target, ``dim = 3``) or
-    a bad event fails before any process is started, not inside one."""
+    a bad event fails before any process is started, not inside one; so does a target on the in-process
+    ``virtual`` NMEA 2000 bus, which no other process can hear."""
     from sitl.events import EventSchedule, parse_event
 
     from .loopback import sitl_endpoints
@@ -256,6 +258,10 @@ def build_as_the_processes_will(fleet_file: Path, events=()) -> None:
     from .scenario import load_scenario
 
     scn = load_scenario(str(fleet_file))
+    tl = scn.target_link
+    if tl.source == "nmea2000" and tl.n2k_interface == "virtual":
+        raise MpfError('target.n2k_interface: "virtual" is one process\'s bus, and the SITL and every node are '
+                       'processes of their own; use "udp_multicast" (n2k_channel a group such as "239.74.163.2")')
     eps = sitl_endpoints(scn)
     EventSchedule([parse_event(e) for e in events], {ep.sysid: ep.entity for ep in eps})
     for v in scn.vehicles:

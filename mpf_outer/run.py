@@ -465,7 +465,8 @@ def open_shells(args, scn, ids, latency=None) -> list:
             if len(ids) > 1:
                 shell.prefix = f"[{vid}] "
             cfg = node.config
-            print(f"mpf-outer: vehicle {vid} of {scn.name!r} on {vehicle_url}; target {cfg.target_sysid}; "
+            heard = f" on NMEA 2000 {n2k.url}" if n2k is not None else ""
+            print(f"mpf-outer: vehicle {vid} of {scn.name!r} on {vehicle_url}; target {cfg.target_sysid}{heard}; "
                   f"neighbours {list(cfg.neighbours) or 'none'}; profile {cfg.profile}"
                   f"{'; DRY RUN' if args.dry_run else ''}", flush=True)
     except BaseException:

@@ -161,31 +161,28 @@ def main(argv=None) -> int:
         print(f"{kind} sysid {ep.sysid:3d} on udp {ep.bind_host}:{ep.port}", flush=True)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
-    publisher, on_tick = None, None
+    n2k = None
     target = next((ep.entity for ep in endpoints if isinstance(ep.entity, TargetBroadcaster)), None)
     if args.n2k_interface and target is not None:
-        from .nmea2000 import Nmea2000Publisher
+        from .nmea2000 import TargetOnN2k
 
         try:
-            publisher = Nmea2000Publisher(args.n2k_interface, args.n2k_channel)
+            n2k = TargetOnN2k(target, args.n2k_interface, args.n2k_channel)
         except Exception as exc:  # python-can raises its own error types per interface
             print(f"mpf-sitl: error: cannot open the NMEA 2000 bus: {exc}", file=sys.stderr)
             server.close()
             return 2
-        print(f"target  NMEA 2000 on {args.n2k_interface}:{args.n2k_channel}", flush=True)
-
-        def on_tick(_t, target=target):
-            for fix in target.pop_fixes():
-                try:
-                    publisher.publish(fix, target.origin)
-                except Exception:  # a full or failing bus must not stop the MAVLink side
-                    target.n2k_errors = getattr(target, "n2k_errors", 0) + 1
+        print(f"target  NMEA 2000 on {n2k.url}", flush=True)
     try:
-        server.run(duration_s=args.duration, on_tick=on_tick)
+        if args.lockstep:
+            server.run(duration_s=args.duration, on_advance=n2k)
+        else:
+            server.run(duration_s=args.duration, on_tick=n2k)
     finally:
         server.close()
-        if publisher is not None:
-            publisher.close()
+        if n2k is not None:
+            n2k.close()
+            print(f"mpf-sitl: NMEA 2000: {n2k.sent} fixes sent, {n2k.errors} the bus refused", flush=True)
         st = server.status()
         if st["clock"] == "lockstep":
             print(f"mpf-sitl: lockstep, {st['t_sim_s']:.1f} s simulated in {st['wall_s']:.1f} s wall "

@@ -427,8 +427,11 @@ class LockstepServer:
         self._wall_origin += time.monotonic() - w0       # the ceiling does not make up for the wait
 
     # -- the run ------------------------------------------------------------------------
-    def run(self, duration_s: float | None = None, before_tick=None, on_tick=None, wait_for_nodes: bool = True) -> None:
-        """Tick until stopped or past ``duration_s``; ``before_tick(t)`` / ``on_tick(t)`` around each tick."""
+    def run(self, duration_s: float | None = None, before_tick=None, on_tick=None, wait_for_nodes: bool = True,
+            on_advance=None) -> None:
+        """Tick until stopped or past ``duration_s``; ``before_tick(t)`` / ``on_tick(t)`` around each tick;
+        ``on_advance(t)`` once the entities are at ``t``, before the clocks: what it sends besides MAVLink
+        (the target on NMEA 2000) is in the nodes' sockets when they read the clock, as MAVLink is."""
         sel = selectors.DefaultSelector()
         for ep in self.endpoints:
             sel.register(ep.sock, selectors.EVENT_READ, ep)
@@ -461,6 +464,8 @@ class LockstepServer:
                 unix = time.time()
                 for ep in self.endpoints:
                     ep.entity.advance(t)
+                if on_advance is not None:
+                    on_advance(t)
                 self._release_due(t)
                 # in the order of their senders (each sender's own in its order): the destinations' fault
                 # draws must not depend on which node happened to answer first

@@ -202,3 +202,36 @@ class Nmea2000Publisher:
         tb: Optional[TracebackType],
     ) -> None:
         self.close()
+
+
+class TargetOnN2k:
+    """A SITL target's fixes, as it broadcasts them on MAVLink, also on an NMEA 2000 bus: the loop
+    both ``mpf-sitl --n2k-interface`` and ``mpf-fleet sitl`` (a fleet file's ``[target] source =
+    "nmea2000"``) run. Call it once a tick, after the target has advanced (each fix then leaves
+    with the MAVLink one); ``target`` is a :class:`~sitl.target_link.TargetBroadcaster`.
+
+    Opening the bus raises what python-can raises (the caller says it in one line); a fix that
+    cannot be sent afterwards is counted in :attr:`errors`, never raised, so that a full or failing
+    bus does not stop the MAVLink side."""
+
+    def __init__(self, target, interface: str, channel: Any) -> None:
+        self.target, self.url = target, f"{interface}:{channel}"
+        self.publisher = Nmea2000Publisher(interface, channel)
+        self.sent = self.errors = 0
+        self.last_error: Optional[str] = None
+
+    def __call__(self, _t: float = 0.0) -> None:
+        for fix in self.target.pop_fixes():
+            try:
+                self.publisher.publish(fix, self.target.origin)
+                self.sent += 1
+            except Exception as exc:  # python-can raises its own error types per interface
+                self.errors += 1
+                self.last_error = str(exc)
+
+    def status(self) -> dict:
+        """For ``sitl.json``: where the fixes went, how many, how many the bus refused."""
+        return {"bus": self.url, "fixes_sent": self.sent, "errors": self.errors, "last_error": self.last_error}
+
+    def close(self) -> None:
+        self.publisher.close()
