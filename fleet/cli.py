@@ -412,18 +412,23 @@ def cmd_sitl(args) -> int:
         else:
             server.run(duration_s=args.duration, on_tick=on_tick, clock_start_unix=args.clock_start)
     finally:
-        server.close()
-        if truth is not None:
-            truth.close()
-        status = server.status()
-        if n2k is not None:
-            n2k.close()
-            status["nmea2000"] = n2k.status()
-        if args.log_dir:
-            with open(os.path.join(args.log_dir, "sitl.json"), "w") as fh:
-                json.dump(status, fh, indent=1)
-        print(f"sitl: {_status_line(status)}", flush=True)
+        _sitl_closed(args, server, truth, n2k)
     return 0
+
+
+def _sitl_closed(args, server, truth, n2k) -> None:
+    """The SITL's ports, truth log and NMEA 2000 bus closed; what it did in ``sitl.json`` and one line."""
+    server.close()
+    if truth is not None:
+        truth.close()
+    status = server.status()
+    if n2k is not None:
+        n2k.close()
+        status["nmea2000"] = n2k.status()
+    if args.log_dir:
+        with open(os.path.join(args.log_dir, "sitl.json"), "w") as fh:
+            json.dump(status, fh, indent=1)
+    print(f"sitl: {_status_line(status)}", flush=True)
 
 
 def _target_on_n2k(scn, eps, server):
