@@ -153,8 +153,9 @@ def cmd_paper(args) -> int:
 def cmd_scenarios(args) -> int:
     from .scenario import BUILTIN, load_scenario
 
+    width = max(map(len, BUILTIN))
     for name in BUILTIN:
-        print(f"{name:12s} {load_scenario(name).description}")
+        print(f"{name:{width}s}  {load_scenario(name).description}")
     return 0
 
 
@@ -734,6 +735,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("mpf-fleet: interrupted; every process it started has been stopped", file=sys.stderr)
         return 130
+    except BrokenPipeError:                  # `mpf-fleet scenarios | head`: the reader has gone
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

@@ -87,6 +87,31 @@ class ConstantCurrent:
 
 
 @dataclass(frozen=True)
+class RotatingCurrent:
+    """A uniform current of constant strength whose direction turns at a constant rate, a tidal
+    stream's rotation (in the open sea over a tidal cycle; here as fast as a scenario needs):
+
+        v(t) = speed_ms [cos psi(t), sin psi(t)],   psi(t) = direction_rad + 2 pi t / period_s
+
+    clockwise seen from above for ``period_s > 0`` (north, then east), anticlockwise for < 0."""
+
+    speed_ms: float
+    direction_rad: float
+    period_s: float
+
+    def __post_init__(self) -> None:
+        _check_num(self.speed_ms, "RotatingCurrent.speed_ms", nonneg=True)
+        _check_num(self.direction_rad, "RotatingCurrent.direction_rad")
+        _check_num(self.period_s, "RotatingCurrent.period_s")
+        if self.period_s == 0.0:
+            raise ConfigError("RotatingCurrent.period_s: must be non-zero (negative turns anticlockwise)")
+
+    def velocity_ned(self, t: float, pos_ned_m) -> np.ndarray:
+        psi = self.direction_rad + 2.0 * math.pi * t / self.period_s
+        return _out(self.speed_ms * math.cos(psi), self.speed_ms * math.sin(psi), 0.0, pos_ned_m)
+
+
+@dataclass(frozen=True)
 class SlowlyVaryingCurrent:
     """A uniform current whose direction and magnitude drift slowly in time.
 
@@ -358,6 +383,15 @@ def _slowly_varying_current(spec: Mapping[str, Any], where: str) -> SlowlyVaryin
     )
 
 
+def _rotating_current(spec: Mapping[str, Any], where: str) -> RotatingCurrent:
+    cfg_keys(spec, {"type", "speed_ms", "direction_deg", "period_s"}, where)
+    period = cfg_number(spec, "period_s", where)
+    if period == 0.0:
+        raise ConfigError(f"{where}.period_s: must be non-zero (seconds per turn; negative turns anticlockwise)")
+    return RotatingCurrent(cfg_number(spec, "speed_ms", where, nonneg=True),
+                           math.radians(cfg_number(spec, "direction_deg", where, 0.0)), period)
+
+
 def _shear_current(spec: Mapping[str, Any], where: str) -> ShearCurrent:
     """Either the general form (``vel_ned_ms`` + ``gradient_per_s``) or the channel shear
     (``speed_ms``, ``direction_deg``, ``shear_per_s``, ``axis_deg``)."""
@@ -420,6 +454,7 @@ _CURRENTS = {
     "none": _no_current,
     "constant": _constant_current,
     "slowly_varying": _slowly_varying_current,
+    "rotating": _rotating_current,
     "shear": _shear_current,
     "vortex": _vortex_current,
     "sum": _sum_current,
@@ -441,6 +476,8 @@ def current_from_config(spec: Mapping[str, Any], *, where: str = "environment.cu
     - ``{"type": "slowly_varying", "speed_ms": 0.25, "direction_deg": 45,
       "amplitude_ms": 0.05, "period_s": 600}`` (mean as either velocity form;
       optional ``phase_deg`` or an integer ``seed`` that draws the phase)
+    - ``{"type": "rotating", "speed_ms": 0.5, "direction_deg": 0, "period_s": 600}``: constant
+      strength, the direction turning once per ``period_s`` (clockwise; negative: anticlockwise)
     - ``{"type": "shear", "speed_ms": 0.2, "direction_deg": 90, "shear_per_s": 0.002,
       "axis_deg": 0, "origin_m": [0, 0]}``: flow towards ``direction_deg`` whose
       speed is ``speed_ms + shear_per_s * (distance from origin along axis_deg)``;

@@ -17,8 +17,19 @@ from mpf_outer.errors import ConfigError
 SCHEMA_TOP = {"scenario", "seed", "duration_s", "transient_s", "vehicles", "gamma_disagreement_p95_m",
               "target_velocity_error_rms_ms", "setpoints", "setpoints_out_of_limits", "setpoints_nan", "wall_s"}
 SCHEMA_VEHICLE = {"mpf_error_rms_m", "mpf_error_p95_m", "mpf_error_max_m", "yaw_rate_total_variation_rads",
-                  "min_target_distance_m",
+                  "min_target_distance_m", "speed_cmd_total_variation_ms2", "limit_switches_per_min",
                   "saturated_fraction"}
+
+
+def test_limit_switches_count_arrivals_at_the_other_end_of_the_range():
+    from fleet.metrics import limit_switches
+
+    # 0 -> 1.7 (one), stays, 1.65 is within 10 % of 1.7 (no new one), back to 0.1 (two), a
+    # visit to the middle only (none), up to 1.6 (three); slowly or at once, both count
+    x = np.array([0.0, 0.5, 1.7, 1.7, 1.65, 0.9, 0.1, 0.85, 0.2, 1.6, np.nan])
+    assert limit_switches(x[:-1], 0.0, 1.7) == 3
+    assert limit_switches(np.linspace(-1.0, 1.0, 50), -1.0, 1.0) == 1
+    assert limit_switches(np.full(20, 0.8), 0.0, 1.7) == 0
 
 
 @pytest.mark.parametrize("name", [n for n in BUILTIN if n.startswith("paper-")])
