@@ -3,7 +3,6 @@ turning direction, built from its fleet-file table."""
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
