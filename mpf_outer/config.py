@@ -37,6 +37,17 @@ from dataclasses import dataclass, field, fields
 from .errors import ConfigError
 
 
+def _number(name: str, value) -> float:
+    """A float, NaN refused (inf allowed: "no limit")."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a number, got {value!r}") from None
+    if isinstance(value, bool) or math.isnan(v):
+        raise ConfigError(f"{name}: expected a number, got {value!r}")
+    return v
+
+
 def _finite(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
     try:
         v = float(value)
@@ -74,9 +85,26 @@ class Limits:
     turn_rate_rads: float = 1.0  # w_C
     turn_exit_ms: float = 0.1  # leave the manoeuvre once the law asks for more than this
     turn_flip_m: float = 1.0  # reverse a turn only once the point is this far on the other side
+    # Hysteresis on entering it (ours): a law asking a little less than zero (the point a little
+    # behind) gets speed_min_ms and waits; only below -turn_enter_ms does the vehicle turn round.
+    # Entering at 0 and leaving at +turn_exit_ms let a vehicle held back by its neighbours cycle
+    # law (~0 m/s) -> turn (v_C) -> law (~0) every second or two: a 0 <-> v_C bang-bang.
+    turn_enter_ms: float = 0.1
+    # Bounded rate of change of the commands (ours; inf: none): what the inner loop is asked to
+    # follow, so that no switch (manoeuvre in or out, a limit reached) is a step. 0.5 m/s^2 takes
+    # 3.4 s from rest to 1.7 m/s, a small craft's acceleration; 2 rad/s^2 reaches the LAUV's
+    # 1 rad/s in 0.5 s, quicker than its inner loop (tau 0.3-0.5 s) would anyway.
+    speed_slew_ms2: float = 0.5
+    rate_slew_rads2: float = 2.0
 
     def __post_init__(self):
         for f in fields(self):
+            if f.name in ("speed_slew_ms2", "rate_slew_rads2"):
+                v = _number(f"limits.{f.name}", getattr(self, f.name))
+                if not v > 0.0:
+                    raise ConfigError(f"limits.{f.name}: must be > 0 (inf: no limit), got {v}")
+                object.__setattr__(self, f.name, v)
+                continue
             object.__setattr__(self, f.name, _finite(f"limits.{f.name}", getattr(self, f.name)))
         if self.speed_max_ms <= 0.0:
             raise ConfigError(f"limits.speed_max_ms: must be > 0, got {self.speed_max_ms}")
@@ -94,7 +122,7 @@ class Limits:
             raise ConfigError(
                 f"limits.turn_rate_rads: must be in (0, rate_max_rads={self.rate_max_rads}], got {self.turn_rate_rads}"
             )
-        for name in ("turn_exit_ms", "turn_flip_m"):
+        for name in ("turn_exit_ms", "turn_flip_m", "turn_enter_ms"):
             if getattr(self, name) < 0.0:
                 raise ConfigError(f"limits.{name}: must be >= 0, got {getattr(self, name)}")
 

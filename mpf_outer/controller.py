@@ -196,7 +196,7 @@ class CmpfController:
         self._t_prev = t
 
         if self._planar:
-            return self._step_planar(t, pos, R, target_f)
+            return self._step_planar(t, pos, R, target_f, dt)
 
         # 3. path, MPF error (3), (5); corrections (21), (23), consensus (24); gamma_dot (6)-(7).
         p_path, grad = self.path.evaluate(self.gamma)
@@ -218,7 +218,7 @@ class CmpfController:
             return self._stop(t, "invalid_input")
 
         # 5. turning manoeuvre (Remark 4.1) and saturation.
-        speed, rates, mode, saturated = self._limit(float(u[0]), u[1:], float(e[1]))
+        speed, rates, mode, saturated = self._limit(float(u[0]), u[1:], float(e[1]), dt)
         self._gamma_dot = gamma_dot
         self._applied_speed = speed
         self._applied_rates = rates
@@ -232,10 +232,11 @@ class CmpfController:
             d_w_hat_rads=tuple(obs.d_w_rads.tolist()) if obs else (),
         )
 
-    def _step_planar(self, t: float, pos: np.ndarray, R: np.ndarray, target_f: tuple) -> Setpoint:
+    def _step_planar(self, t: float, pos: np.ndarray, R: np.ndarray, target_f: tuple, dt: float) -> Setpoint:
         """Steps 3-5 for n = 2: the planar forms of the same equations, on floats.
 
-        ``target_f`` is the target as :meth:`_planar_target` gives it.
+        ``target_f`` is the target as :meth:`_planar_target` gives it; ``dt`` the time since the
+        last step (for the slew limits).
         """
         cfg = self.config
         e1, e2 = cfg.epsilon_m
@@ -268,7 +269,7 @@ class CmpfController:
             self.invalid_inputs += 1
             return self._stop(t, "invalid_input")
         # 5. turning manoeuvre (Remark 4.1) and saturation.
-        speed, rates, mode, saturated = self._limit(v_law, (r_law,), ey)
+        speed, rates, mode, saturated = self._limit(v_law, (r_law,), ey, dt)
         self._gamma_dot = gamma_dot
         self._applied_speed = speed
         self._applied_rates = rates
@@ -280,8 +281,13 @@ class CmpfController:
             d_v_hat_ned_ms=(dvn, dve) if obs else (), d_w_hat_rads=(dw,) if obs else (),
         )
 
-    def _limit(self, v_law: float, rates_law, e_y: float):
-        """Remark 4.1 with hysteresis, then saturation to the limits."""
+    def _limit(self, v_law: float, rates_law, e_y: float, dt: float):
+        """Remark 4.1 with hysteresis, saturation to the limits, then the commands' slew limits.
+
+        The manoeuvre is entered when the law asks less than ``-turn_enter_ms`` and left when it
+        asks more than ``turn_exit_ms``; in between the law's speed is clamped to
+        ``speed_min_ms``. The applied commands move from the last ones by at most
+        ``speed_slew_ms2 * dt`` and ``rate_slew_rads2 * dt`` (after a reset, from rest)."""
         lim = self.config.limits
         eps2 = self.config.epsilon_m[1]
         lateral = e_y - eps2  # < 0: the virtual point is to starboard
@@ -291,17 +297,23 @@ class CmpfController:
                 self._turning = False
             elif rule_dir != self._turn_dir and abs(lateral) > lim.turn_flip_m:
                 self._turn_dir = rule_dir
-        elif v_law < 0.0:
+        elif v_law < -lim.turn_enter_ms:
             self._turning = True
             self._turn_dir = rule_dir
         rmax = lim.rate_max_rads
         rates = [_clamp(float(r), -rmax, rmax) for r in rates_law]
         if self._turning:
             rates[-1] = self._turn_dir * lim.turn_rate_rads
-            return lim.turn_speed_ms, tuple(rates), "turning", True
-        speed = _clamp(v_law, lim.speed_min_ms, lim.speed_max_ms)
-        saturated = speed != v_law or any(abs(float(r)) > rmax for r in rates_law)
-        return speed, tuple(rates), "law", saturated
+            speed, mode, saturated = lim.turn_speed_ms, "turning", True
+        else:
+            speed = _clamp(v_law, lim.speed_min_ms, lim.speed_max_ms)
+            saturated = speed != v_law or any(abs(float(r)) > rmax for r in rates_law)
+            mode = "law"
+        dv, dr = lim.speed_slew_ms2 * dt, lim.rate_slew_rads2 * dt
+        slewed = _clamp(speed, self._applied_speed - dv, self._applied_speed + dv)
+        rates_out = tuple(_clamp(r, a - dr, a + dr) for r, a in zip(rates, self._applied_rates))
+        saturated = saturated or slewed != speed or rates_out != tuple(rates)
+        return slewed, rates_out, mode, saturated
 
     def _stop(self, t: float, mode: str) -> Setpoint:
         n_rates = 1 if self.config.dim == 2 else 3

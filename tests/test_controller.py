@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from mpf_outer.config import ControllerConfig, Limits
+from mpf_outer.errors import ConfigError
 from mpf_outer.controller import CmpfController, TargetInput
 from mpf_outer.design import steady_state_error
 from mpf_outer.geometry import rot2, rot3
@@ -79,9 +80,13 @@ def test_circle_around_a_moving_rotating_target_converges():
     assert out[-1][1].g_w == pytest.approx(-w_t * 25.0)
 
 
-def _point_case(point_body):
-    """A controller whose virtual point sits at ``point_body`` (body frame) from the vehicle."""
-    cfg = ControllerConfig()
+NO_SLEW = dict(speed_slew_ms2=math.inf, rate_slew_rads2=math.inf)
+
+
+def _point_case(point_body, **limits):
+    """A controller whose virtual point sits at ``point_body`` (body frame) from the vehicle (the
+    commands' slew limits off unless given: the first step then shows Remark 4.1's own setpoint)."""
+    cfg = ControllerConfig(limits=Limits(**{**NO_SLEW, **limits}))
     path = Line(start_m=(0.0, 0.0), heading_rad=0.0)   # gamma=0 -> the origin
     pos = -np.asarray(point_body, dtype=float)          # heading north: body == NED
     return CmpfController(cfg, path), pos
@@ -112,12 +117,37 @@ def test_turning_manoeuvre_brings_the_point_ahead_and_has_hysteresis():
 
 
 def test_hysteresis_holds_the_manoeuvre_until_the_exit_speed():
-    cfg = ControllerConfig(limits=Limits(turn_exit_ms=0.5))
+    cfg = ControllerConfig(limits=Limits(turn_exit_ms=0.5, **NO_SLEW))
     ctrl = CmpfController(cfg, Line(start_m=(0.0, 0.0), heading_rad=0.0))
-    assert ctrl._limit(-0.1, np.array([0.0]), 0.0)[2] == "turning"
-    assert ctrl._limit(0.3, np.array([0.0]), 0.0)[2] == "turning"   # 0 < v < exit: stay
-    assert ctrl._limit(0.6, np.array([0.0]), 0.0)[2] == "law"
-    assert ctrl._limit(0.3, np.array([0.0]), 0.0)[2] == "law"       # re-enter only below 0
+    lim = lambda v: ctrl._limit(v, np.array([0.0]), 0.0, 0.1)      # noqa: E731
+    assert lim(-0.05)[:3:2] == (0.0, "law")          # a little behind: wait at speed_min
+    assert lim(-0.2)[2] == "turning"                 # below -turn_enter_ms (0.1): turn round
+    assert lim(0.3)[2] == "turning"                  # 0 < v < exit: stay
+    assert lim(0.6)[2] == "law"
+    assert lim(0.3)[2] == "law"
+    assert lim(-0.1)[2] == "law"                     # re-enter only below -0.1
+
+
+def test_commands_move_at_most_their_slew_rates():
+    """Into the manoeuvre at v_C = 1.7 m/s and w_C = 1 rad/s from rest: the speed takes
+    1.7 / 0.5 = 3.4 s, the rate 1 / 2 = 0.5 s; back out, the same way down."""
+    ctrl, pos = _point_case((-30.0, 3.0), speed_slew_ms2=0.5, rate_slew_rads2=2.0)
+    speeds, rates, modes = [], [], []
+    for k in range(100):
+        sp = ctrl.step(0.1 * k, pos, rot2(0.0), STILL)       # held still
+        speeds.append(sp.speed_ms)
+        rates.append(sp.yaw_rate_rads)
+        modes.append(sp.mode)
+    assert modes[:10] == ["turning"] * 10
+    assert np.max(np.abs(np.diff(speeds))) <= 0.05 + 1e-12
+    assert np.max(np.abs(np.diff(rates))) <= 0.2 + 1e-12
+    assert speeds[0] == rates[0] == 0.0                           # from rest (the first step, dt = 0)
+    np.testing.assert_allclose(speeds[:10], 0.05 * np.arange(10), atol=1e-12)
+    assert rates[4] == pytest.approx(0.8) and rates[5] == pytest.approx(1.0)
+    with pytest.raises(ConfigError, match="speed_slew_ms2"):
+        Limits(speed_slew_ms2=0.0)
+    with pytest.raises(ConfigError, match="rate_slew_rads2"):
+        Limits(rate_slew_rads2=float("nan"))
 
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
