@@ -74,6 +74,9 @@ class VehicleConfig:
     ``speed_tau_s``               1.0      ours: surge lag of a ~1.6 m torpedo AUV
     ``rate_tau_s``                0.3      ours: heading/attitude loop lag
     ``accel_max_mss``             0.5      ours: surge acceleration limit
+    ``decel_max_mss``             0.0      ours: surge deceleration limit (while
+                                           ``|v|`` falls); 0 = ``accel_max_mss``,
+                                           as ArduPilot's ATC_DECEL_MAX
     ``ang_accel_max_radss``       2.0      ours: angular acceleration limit
     ============================  =======  ==========================================
 
@@ -93,6 +96,7 @@ class VehicleConfig:
     rate_tau_s: float = 0.3
     accel_max_mss: float = 0.5
     ang_accel_max_radss: float = 2.0
+    decel_max_mss: float = 0.0
 
     def __post_init__(self) -> None:
         _validate_vehicle_config(self, "vehicle")
@@ -137,6 +141,9 @@ def _validate_vehicle_config(c: VehicleConfig, where: str) -> None:
         v = getattr(c, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or v <= 0.0:
             raise ConfigError(f"{where}.{name}: must be > 0 (inf disables the limit), got {v!r}")
+    d = c.decel_max_mss
+    if isinstance(d, bool) or not isinstance(d, (int, float)) or math.isnan(d) or d < 0.0:
+        raise ConfigError(f"{where}.decel_max_mss: must be >= 0 (0 = accel_max_mss, inf disables), got {d!r}")
     if c.speed_min_ms > c.speed_max_ms:
         raise ConfigError(
             f"{where}.speed_min_ms: must be <= speed_max_ms ({c.speed_max_ms}), got {c.speed_min_ms}"
@@ -243,6 +250,19 @@ def _lag(x: float, target: float, alpha: float, max_delta: float, lo: float, hi:
     return lo if x < lo else hi if x > hi else x
 
 
+def _lag_speed(v: float, target: float, alpha: float, dv_up: float, dv_down: float, lo: float, hi: float) -> float:
+    """The surge axis of :func:`_lag`: the change is limited by ``dv_down`` while ``|v|`` falls
+    (deceleration), by ``dv_up`` otherwise."""
+    dv = (target - v) * alpha
+    lim = dv_down if dv * v < 0.0 else dv_up
+    if dv > lim:
+        dv = lim
+    elif dv < -lim:
+        dv = -lim
+    v += dv
+    return lo if v < lo else hi if v > hi else v
+
+
 def _floats(value, dim: int, name: str) -> tuple[float, ...]:
     """``value`` as ``dim`` floats with non-finite entries zeroed (None -> zeros)."""
     if value is None:
@@ -310,15 +330,16 @@ def _speed_command(cmd_speed_ms, cfg: VehicleConfig) -> float:
     return v_lo if v_cmd < v_lo else v_hi if v_cmd > v_hi else v_cmd
 
 
-def _inner_loop_gains(cfg: VehicleConfig, h: float) -> tuple[float, float, float, float]:
-    """``(a_v, a_w, dv_max, dw_max)`` over a sub-step ``h``: the exact lag factors
-    ``1 - exp(-h / tau)`` of speed and rates (1 for ``tau = 0``) and the largest
-    change of each (its acceleration limit times ``h``)."""
+def _inner_loop_gains(cfg: VehicleConfig, h: float) -> tuple[float, float, float, float, float]:
+    """``(a_v, a_w, dv_max, dw_max, dv_down)`` over a sub-step ``h``: the exact lag factors
+    ``1 - exp(-h / tau)`` of speed and rates (1 for ``tau = 0``), the largest change of each
+    (its acceleration limit times ``h``) and the largest fall of ``|v|`` (deceleration)."""
     tau = cfg.speed_tau_s
     a_v = 1.0 - math.exp(-h / tau) if tau > 0.0 else 1.0
     tau = cfg.rate_tau_s
     a_w = 1.0 - math.exp(-h / tau) if tau > 0.0 else 1.0
-    return a_v, a_w, cfg.accel_max_mss * h, cfg.ang_accel_max_radss * h
+    decel = cfg.decel_max_mss if cfg.decel_max_mss > 0.0 else cfg.accel_max_mss
+    return a_v, a_w, cfg.accel_max_mss * h, cfg.ang_accel_max_radss * h, decel * h
 
 
 def _yaw_rate_command(cmd_rates_rads, w_max: float) -> float:
@@ -352,7 +373,7 @@ def _step2(state: VehicleState, cfg: VehicleConfig, v_cmd: float, cmd_rates_rads
     w_cmd = _yaw_rate_command(cmd_rates_rads, w_max)
     cn, ce = _current2(current_ned_ms)
     dw = 0.0 if rate_disturbance_rads is None else _floats(rate_disturbance_rads, 1, "step: rate_disturbance_rads")[0]
-    a_v, a_w, dv_max, dw_max = _inner_loop_gains(cfg, h)
+    a_v, a_w, dv_max, dw_max, dv_down = _inner_loop_gains(cfg, h)
     v_lo = cfg.speed_min_ms
     v_hi = cfg.speed_max_ms
 
@@ -364,7 +385,7 @@ def _step2(state: VehicleState, cfg: VehicleConfig, v_cmd: float, cmd_rates_rads
     v = state.speed_ms
     w = state.rates_rads.item(0)
     for _ in range(n):
-        v1 = _lag(v, v_cmd, a_v, dv_max, v_lo, v_hi)
+        v1 = _lag_speed(v, v_cmd, a_v, dv_max, dv_down, v_lo, v_hi)
         w1 = _lag(w, w_cmd, a_w, dw_max, -w_max, w_max)
         x, y, yaw = arc2(x, y, yaw, 0.5 * (v + v1), 0.5 * (w + w1) + dw, h)
         x += cn * h
@@ -390,7 +411,7 @@ def _step3(state: VehicleState, cfg: VehicleConfig, v_cmd: float, cmd_rates_rads
     wc = tuple(-w_max if u < -w_max else w_max if u > w_max else u for u in wc)
     cn, ce, cd = _floats(current_ned_ms, 3, "step: current_ned_ms")
     dp, dq, dr = _floats(rate_disturbance_rads, 3, "step: rate_disturbance_rads")
-    a_v, a_w, dv_max, dw_max = _inner_loop_gains(cfg, h)
+    a_v, a_w, dv_max, dw_max, dv_down = _inner_loop_gains(cfg, h)
     v_lo = cfg.speed_min_ms
     v_hi = cfg.speed_max_ms
 
@@ -399,7 +420,7 @@ def _step3(state: VehicleState, cfg: VehicleConfig, v_cmd: float, cmd_rates_rads
     v = state.speed_ms
     wp, wq, wr = state.rates_rads.tolist()
     for _ in range(n):
-        v1 = _lag(v, v_cmd, a_v, dv_max, v_lo, v_hi)
+        v1 = _lag_speed(v, v_cmd, a_v, dv_max, dv_down, v_lo, v_hi)
         p1 = _lag(wp, wc[0], a_w, dw_max, -w_max, w_max)
         q1 = _lag(wq, wc[1], a_w, dw_max, -w_max, w_max)
         r1 = _lag(wr, wc[2], a_w, dw_max, -w_max, w_max)

@@ -15,9 +15,9 @@ What it copies from ArduPilot Rover (``Rover/GCS_Mavlink.cpp``,
 * guided setpoints: ``SET_POSITION_TARGET_LOCAL_NED`` in LOCAL_NED,
   LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED with Rover's type-mask dispatch
   (a set x or y bit ignores the whole group; velocity + yaw rate -> speed
-  sign(vx) min(|v|, WP_SPEED) and turn rate; yaw rate alone turns in place;
+  sign(vx) min(|v|, WP_SPEED or CRUISE_SPEED) and turn rate; yaw rate alone turns in place;
   velocity alone -> heading follows the velocity; position -> drive there),
-  ``SET_ATTITUDE_TARGET`` (body yaw rate, thrust as a fraction of WP_SPEED);
+  ``SET_ATTITUDE_TARGET`` (body yaw rate, thrust as a fraction of that speed);
   silently dropped outside GUIDED or before the EKF origin exists; after
   ``GUID_TIMEOUT`` s without a setpoint "target not received last 3.0 secs,
   stopping" and the boat holds position (a rover stops);
@@ -33,13 +33,20 @@ counted and not applied (ArduPilot accepts them and its motors output nothing,
 the same on the water); default stream rates are those MAVProxy asks of
 ArduPilot SITL (4 Hz position and attitude, 1 Hz status), not SRx_ = 1.
 
+Parameters (:mod:`sitl.params`) act on the vehicle as their table says: the
+ATC_* limits shape the model the physics runs (:func:`autopilot_model`,
+recomputed on every PARAM_SET), WP_SPEED / CRUISE_SPEED limit guided speed,
+WP_RADIUS ends a guided position target, ATC_STR_ANG_P steers to a heading,
+FS_ACTION picks the GCS failsafe's mode, ARMING_CHECK = 0 drops the pre-arm
+checks, SR0_* set the stream groups' rates.
+
 All times are simulation seconds; ``time_boot_ms`` and TIMESYNC use them.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -49,7 +56,7 @@ from mpf_outer.geometry import wrap_pi
 from . import model as vm
 from .environment import ConstantCurrent, NoCurrent
 from .geodesy import LocalGeodetic
-from .params import Params
+from .params import SR0_GROUPS, Params
 
 # Rover's Mode::Number
 MANUAL, ACRO, STEERING, HOLD, LOITER, FOLLOW, SIMPLE, AUTO, RTL, SMART_RTL, GUIDED = 0, 1, 3, 4, 5, 6, 7, 10, 11, 12, 15
@@ -93,6 +100,35 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
            | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS)
 PHYSICS_STEP_S = 0.05
 UNIX_EPOCH_AT_BOOT_S = 1_700_000_000.0  # SYSTEM_TIME's wall date, in simulation time (ours)
+
+
+FS_ACTION_MODES = {1: RTL, 2: HOLD, 3: SMART_RTL, 4: SMART_RTL}
+"""The mode each FS_ACTION enters (0: none). SmartRTL always has a path home here (ours drives
+straight there, as RTL), so 3 and 4 never fall back to RTL / HOLD."""
+
+
+def _atc_limit(own: float, atc: float) -> float:
+    """``own`` capped by an ATC_* limit; an ATC_* value <= 0 disables the limit, as in ArduPilot."""
+    return min(own, atc) if atc > 0.0 else own
+
+
+def autopilot_model(cfg: vm.VehicleConfig, params: Params) -> vm.VehicleConfig:
+    """The first-order-lag model ``cfg`` under the autopilot's ATC_* limits.
+
+    The lag model has no setpoint shaper of its own, so ATC_STR_RAT_MAX, ATC_STR_ACC_MAX,
+    ATC_ACCEL_MAX and ATC_DECEL_MAX (0: ATC_ACCEL_MAX) cap its turn-rate, angular-acceleration,
+    acceleration and deceleration limits. ArduPilot's defaults lie above the default model's own
+    limits, so at defaults this returns the same vehicle."""
+    accel = params["ATC_ACCEL_MAX"]
+    decel = params["ATC_DECEL_MAX"] if params["ATC_DECEL_MAX"] > 0.0 else accel
+    own_decel = cfg.decel_max_mss if cfg.decel_max_mss > 0.0 else cfg.accel_max_mss
+    return replace(
+        cfg,
+        rate_max_rads=_atc_limit(cfg.rate_max_rads, math.radians(params["ATC_STR_RAT_MAX"])),
+        ang_accel_max_radss=_atc_limit(cfg.ang_accel_max_radss, math.radians(params["ATC_STR_ACC_MAX"])),
+        accel_max_mss=_atc_limit(cfg.accel_max_mss, accel),
+        decel_max_mss=_atc_limit(own_decel, decel),
+    )
 
 
 @dataclass
@@ -145,6 +181,7 @@ class RoverVehicle:
         if self.params is None:
             self.params = Params()
         self.params.set("SYSID_THISMAV", self.sysid)
+        self.model = autopilot_model(self.vehicle, self.params)  # what the physics runs
         if self.rng is None:
             self.rng = np.random.default_rng(self.sysid)
         self.t = 0.0
@@ -236,7 +273,7 @@ class RoverVehicle:
             speed, rate = (0.0, 0.0) if self.rebooting else self._actuator_command()
             self._cmd = (speed, rate)
             cur = self.current.velocity_ned(self.t, self.state.pos_ned_m)
-            self.state = vm.step(self.state, self.vehicle, speed, rate, h, current_ned_ms=cur)
+            self.state = vm.step(self.state, self.model, speed, rate, h, current_ned_ms=cur)
             self.t += h
             if self.log is not None:
                 self.log.append((self.t, self.state.speed_ms, float(self.state.rates_rads[0]), speed, rate))
@@ -265,7 +302,9 @@ class RoverVehicle:
         if self.t - self._gcs_seen_t > self.params["FS_GCS_TIMEOUT"] and self.mode not in (HOLD,):
             self.failsafe = True
             self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe")
-            self.set_mode(HOLD)
+            action = FS_ACTION_MODES.get(int(self.params["FS_ACTION"]))
+            if action is not None:
+                self.set_mode(action)
 
     def _enter_stop(self) -> None:
         """What GUIDED does with no target: a boat holds position, a rover stops."""
@@ -288,24 +327,32 @@ class RoverVehicle:
             if g.submode == "heading_speed":
                 return g.speed_ms, self._steer_to_heading(g.heading_rad)
             if g.submode == "wp":
-                return self._drive_to(g.target_ned_m, self.params["WP_SPEED"], arrive=True)
+                return self._drive_to(g.target_ned_m, self.wp_speed_ms, arrive=True)
             if g.submode == "loiter":
-                return self._drive_to(self.hold_ned_m, self.params["WP_SPEED"])
+                return self._drive_to(self.hold_ned_m, self.wp_speed_ms)
             return 0.0, 0.0
         if self.mode == LOITER:
-            return self._drive_to(self.hold_ned_m, self.params["WP_SPEED"])
+            return self._drive_to(self.hold_ned_m, self.wp_speed_ms)
         if self.mode in (RTL, SMART_RTL):
-            return self._drive_to((0.0, 0.0), self.params["WP_SPEED"])
+            return self._drive_to((0.0, 0.0), self.wp_speed_ms)
         return 0.0, 0.0  # HOLD, and the manual modes with no RC input
 
+    @property
+    def wp_speed_ms(self) -> float:
+        """The guided speed limit: WP_SPEED, or CRUISE_SPEED when WP_SPEED is 0 (as AR_WPNav)."""
+        wp = self.params["WP_SPEED"]
+        return wp if wp > 0.0 else self.params["CRUISE_SPEED"]
+
     def _steer_to_heading(self, heading_rad: float) -> float:
-        rmax = self.vehicle.rate_max_rads
-        return min(max(2.0 * wrap_pi(heading_rad - self.state.yaw_rad), -rmax), rmax)
+        """Rover's heading controller: turn rate ATC_STR_ANG_P times the heading error, limited."""
+        rmax = self.model.rate_max_rads
+        gain = self.params["ATC_STR_ANG_P"]
+        return min(max(gain * wrap_pi(heading_rad - self.state.yaw_rad), -rmax), rmax)
 
     def _drive_to(self, ned, speed_max: float, arrive: bool = False) -> tuple[float, float]:
         dn, de = ned[0] - self.state.pos_ned_m[0], ned[1] - self.state.pos_ned_m[1]
         dist = math.hypot(dn, de)
-        if dist < self.params["LOIT_RADIUS"]:
+        if dist < self.params["WP_RADIUS" if arrive else "LOIT_RADIUS"]:
             if arrive:
                 self._send(M.MAVLink_mission_item_reached_message(0))
                 self._enter_stop()
@@ -421,7 +468,7 @@ class RoverVehicle:
                 if self.mode in (RTL, SMART_RTL):
                     self.statustext(M.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
                     return M.MAV_RESULT_FAILED
-                if not self.has_origin:
+                if not self.has_origin and self.params["ARMING_CHECK"] != 0:
                     self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
                     return M.MAV_RESULT_FAILED
             self.armed = True
@@ -457,6 +504,10 @@ class RoverVehicle:
             ids = tuple(i for g in STREAM_GROUPS.values() for i in g)
         if ids is None or msg.start_stop not in (0, 1):
             return
+        rate_hz = 0 if msg.start_stop == 0 else msg.req_message_rate
+        for name, stream in SR0_GROUPS.items():  # ArduPilot stores the rate in SRn_ as well
+            if stream == msg.req_stream_id or msg.req_stream_id == M.MAV_DATA_STREAM_ALL:
+                self.params.set(name, rate_hz)
         for mid in ids:
             if msg.start_stop == 0 or msg.req_message_rate == 0:
                 self.intervals.pop(mid, None)
@@ -493,8 +544,7 @@ class RoverVehicle:
         body = msg.coordinate_frame in _BODY_FRAMES
         yaw_now = self.state.yaw_rad
         g = self.guided
-        wp_speed = self.params["WP_SPEED"]
-        speed = min(math.hypot(msg.vx, msg.vy), wp_speed)
+        speed = min(math.hypot(msg.vx, msg.vy), self.wp_speed_ms)
         vel_heading = math.atan2(msg.vy, msg.vx) + (yaw_now if body else 0.0)
         heading = msg.yaw + (yaw_now if body else 0.0)
         direction = -1.0 if (not vel_ign and (not yaw_ign or not rate_ign) and msg.vx < 0) else 1.0
@@ -532,7 +582,7 @@ class RoverVehicle:
         if not self._setpoint_allowed((msg.thrust, msg.body_yaw_rate, *msg.q)):
             return
         g = self.guided
-        speed = self.params["WP_SPEED"] * min(max(msg.thrust, -1.0), 1.0)
+        speed = self.wp_speed_ms * min(max(msg.thrust, -1.0), 1.0)
         if msg.type_mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE:
             w, x, y, z = msg.q
             g.submode, g.heading_rad = "heading_speed", math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -570,7 +620,19 @@ class RoverVehicle:
         if name in ("SIM_CURR_SPD", "SIM_CURR_DIR"):
             spd, d = self.params["SIM_CURR_SPD"], math.radians(self.params["SIM_CURR_DIR"])
             self.current = ConstantCurrent((spd * math.cos(d), spd * math.sin(d)))
+        if name in SR0_GROUPS:
+            self._set_stream_rate(SR0_GROUPS[name], self.params[name])
+        self.model = autopilot_model(self.vehicle, self.params)
         self._send(self._param_value(name, 65535))
+
+    def _set_stream_rate(self, stream: int, rate_hz: float) -> None:
+        """One stream group at ``rate_hz`` (0: off), as REQUEST_DATA_STREAM sets it."""
+        for mid in STREAM_GROUPS[stream]:
+            if rate_hz <= 0.0:
+                self.intervals.pop(mid, None)
+            else:
+                self.intervals[mid] = 1.0 / rate_hz
+                self._next_due[mid] = self.t
 
     def _on_mission_request_list(self, msg, t):
         self._send(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
@@ -642,7 +704,7 @@ class RoverVehicle:
         gs = math.hypot(vn, ve)
         if mid == M.MAVLINK_MSG_ID_VFR_HUD:
             return M.MAVLink_vfr_hud_message(s.speed_ms, gs, int(math.degrees(yaw) % 360),
-                                             int(round(100 * self._cmd[0] / self.vehicle.speed_max_ms)),
+                                             int(round(100 * self._cmd[0] / self.model.speed_max_ms)),
                                              float(self.home[2]), 0.0)
         if not self.has_origin:
             if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:

@@ -191,7 +191,10 @@ def test_parameter_round_trip_and_effect():
     assert len(pv) == len(v.params) and {p.param_count for p in pv} == {len(v.params)}
     assert [p.param_index for p in pv] == list(range(len(v.params)))
     wp = [p for p in pv if p.param_id == "WP_SPEED"][0]
-    assert wp.param_value == 2.0 and wp.param_type == M.MAV_PARAM_TYPE_REAL32
+    # ArduPilot's WP_SPEED default 0 means "CRUISE_SPEED" (2.0), the guided limit this SITL had before
+    assert wp.param_value == 0.0 and wp.param_type == M.MAV_PARAM_TYPE_REAL32
+    assert [p for p in pv if p.param_id == "CRUISE_SPEED"][0].param_value == 2.0
+    assert v.wp_speed_ms == 2.0
     v.handle(GCS(M.MAVLink_param_set_message(1, 1, b"WP_SPEED", 1.2, M.MAV_PARAM_TYPE_REAL32)), 0.0)
     reply = sent(v, "PARAM_VALUE")
     assert len(reply) == 1 and reply[0].param_value == pytest.approx(1.2) and reply[0].param_index == 65535
