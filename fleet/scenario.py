@@ -26,7 +26,8 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
                     only), velocity_noise_ms = 0.1 (per NED axis), yaw_rate_noise_dps = 0.1 (1-sigma)
     [estimator]     mpf_outer.estimator.EstimatorConfig fields
     [controller]    mpf_outer.config.ControllerConfig fields, [controller.limits]
-    [vehicle_model] sitl.model.VehicleConfig fields
+    [vehicle_model] sitl.model.VehicleConfig fields, or type = "ardupilot_boat" and
+                    sitl.boat.BoatConfig fields (a 3-DOF motorboat behind Rover's controllers)
     [communication] graph = "all_to_all" | "ring" | "line" | [[1, 2], [2, 3]] (ids),
                     period_s, loss, delay_s, jitter_s, connection (the nodes' shared link to each
                     other, e.g. a mavlink-router endpoint; else the vehicle's link)
@@ -73,6 +74,7 @@ from mpf_outer.fleetfile import (
     table,
 )
 from sitl.environment import current_from_config
+from sitl.boat import vehicle_config_from_mapping
 from sitl.model import VehicleConfig
 from sitl.target import target_from_config
 from sitl.target_link import REPORTS, VELOCITY_NOISE_MS, YAW_RATE_NOISE_DPS, ReportSpec
@@ -238,14 +240,15 @@ def _vehicle_model(v: dict, base: dict, where: str, dim: int) -> VehicleConfig:
     same_dim(over, dim, f"{where}.vehicle_model")
     spec = deep_merge(base, over)
     spec.setdefault("dim", dim)
-    return from_mapping(VehicleConfig, spec, where=f"{where}.vehicle_model" if over else "vehicle_model")
+    return vehicle_config_from_mapping(spec, where=f"{where}.vehicle_model" if over else "vehicle_model")
 
 
 def _vehicles(d: dict, nodes: FleetNodes) -> tuple:
     """Each vehicle: its node's part, and where it starts and what boat it is in the simulation."""
     base_model = table(d, "vehicle_model")
     same_dim(base_model, nodes.dim, "vehicle_model")
-    check_keys(VehicleConfig, base_model, where="vehicle_model")
+    if base_model.get("type", "lag") == "lag":
+        check_keys(VehicleConfig, {k: v for k, v in base_model.items() if k != "type"}, where="vehicle_model")
     out = []
     for k, (v, nv) in enumerate(zip(d["vehicles"], nodes.vehicles)):
         where = f"vehicles[{k}]"

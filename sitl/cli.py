@@ -2,6 +2,7 @@
 
     mpf-sitl [--count N] [--sysid S] [--port P] [--out HOST:PORT ...] [--speedup X]
              [--home LAT,LON,ALT,HDG] [--spacing M] [--frame boat|rover]
+             [--vehicle-model lag|ardupilot_boat]
              [--target] [--target-sysid ID] [--target-port P] [--target-noise M]
              [--target-reports velocity,yaw_rate] [--n2k-interface IFACE [--n2k-channel CH]]
              [--key PASSPHRASE] [--gps-delay S] [--current SPEED,DIR_DEG] [--duration S]
@@ -37,7 +38,7 @@ from mpf_outer import lifeline
 from mpf_outer.errors import ConfigError
 
 from .environment import ConstantCurrent, NoCurrent
-from .model import VehicleConfig
+from .boat import preset as _model_preset
 from .params import Params
 from .rover import RoverVehicle, StartPose
 from .server import Endpoint, SitlServer, signing_key
@@ -83,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--home", type=_home, default=(41.185, -8.705, 0.0, 0.0), metavar="LAT,LON,ALT,HDG")
     p.add_argument("--spacing", type=float, default=10.0, help="metres east between vehicles (default 10)")
     p.add_argument("--frame", choices=("boat", "rover"), default="boat")
+    p.add_argument("--vehicle-model", choices=("lag", "ardupilot_boat"), default="lag",
+                   help="lag: the paper's LAUV-like first-order lag (default); ardupilot_boat: a 3-DOF "
+                        "motorboat behind Rover's speed and turn-rate controllers, matched to ArduPilot's "
+                        "motorboat SITL (sitl.boat)")
     p.add_argument("--gps-delay", type=float, default=0.0, metavar="S",
                    help="seconds from boot to GPS fix and EKF origin (setpoints are dropped before)")
     p.add_argument("--gps-noise", type=float, default=0.0, metavar="M",
@@ -124,7 +129,7 @@ def build_endpoints(args) -> list[Endpoint]:
         params = Params({"FRAME_CLASS": 2 if args.frame == "boat" else 1, "SIM_GPS_DELAY": args.gps_delay,
                          "SIM_GPS_NOISE": args.gps_noise})
         v = RoverVehicle(sysid=args.sysid + k, home=(lat, lon, alt), start=StartPose(0.0, 0.0, math.radians(hdg)),
-                         vehicle=VehicleConfig(), current=current, params=params,
+                         vehicle=_model_preset(args.vehicle_model), current=current, params=params,
                          rng=np.random.default_rng(args.sysid + k))
         port = 0 if args.port == 0 else args.port + k
         eps.append(Endpoint(v, v.sysid, port, args.bind, tuple(args.out), key))

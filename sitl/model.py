@@ -31,6 +31,11 @@ in ``h`` through inner-loop transients.
 A 2D step costs a few microseconds (Python floats throughout, three small
 arrays built at the end).
 
+This is the default vehicle of every scenario (the paper's LAUV). Another
+model, a 3-DOF motorboat behind ArduPilot Rover's controllers, is
+:mod:`sitl.boat` (``vehicle_model = { type = "ardupilot_boat" }``);
+:func:`step` hands a state to it when given its config.
+
 Frames: local NED, body FRD, ``R`` maps body to NED, yaw positive clockwise
 seen from above. Everything here is pure: no I/O, no clock, no globals;
 randomness only through a passed :class:`numpy.random.Generator`.
@@ -170,13 +175,22 @@ class VehicleState:
     ``pos_ned_m`` has shape (dim,), ``R`` (dim, dim) maps body to NED,
     ``speed_ms`` is the achieved forward speed and ``rates_rads`` the achieved
     body rates, shape (1,) (yaw rate) in 2D or (3,) (p, q, r) in 3D; the last
-    two are the inner loop's state. Arrays are read-only.
+    two are the inner loop's state. Arrays are read-only. ``inner`` is the
+    rest of a model's state, empty for this module's lag model; the
+    ``ardupilot_boat`` model (:mod:`sitl.boat`) keeps its sway speed first
+    (:attr:`sway_ms`), then its controllers' state.
     """
 
     pos_ned_m: np.ndarray
     R: np.ndarray
     speed_ms: float
     rates_rads: np.ndarray
+    inner: tuple = ()
+
+    @property
+    def sway_ms(self) -> float:
+        """Speed through the water along body y (starboard); 0 for a model without sway."""
+        return self.inner[0] if self.inner else 0.0
 
     @property
     def dim(self) -> int:
@@ -304,6 +318,8 @@ def step(
     values plus the disturbances, exactly (2D arc) or by ``so3_exp`` and the
     midpoint rule (3D).
     """
+    if type(cfg) is not VehicleConfig:  # another model (sitl.boat.BoatConfig) steps itself
+        return cfg.advance(state, cmd_speed_ms, cmd_rates_rads, dt, current_ned_ms, rate_disturbance_rads)
     dt = float(dt)
     if not dt > 0.0:  # also catches NaN
         return state
@@ -578,6 +594,8 @@ def measure_pose(
     dim = state.dim
     R = np.array(state.R, dtype=float)
     vel = state.speed_ms * R[:, 0]
+    if state.inner and state.sway_ms != 0.0:
+        vel = vel + state.sway_ms * R[:, 1]
     if current_ned_ms is not None:
         vel = vel + np.array(_floats(current_ned_ms, dim, "measure_pose: current_ned_ms"))
     pos = np.array(state.pos_ned_m, dtype=float)

@@ -53,6 +53,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpf_outer.geometry import wrap_pi
 
+from . import boat
 from . import model as vm
 from .environment import ConstantCurrent, NoCurrent
 from .geodesy import LocalGeodetic
@@ -112,13 +113,18 @@ def _atc_limit(own: float, atc: float) -> float:
     return min(own, atc) if atc > 0.0 else own
 
 
-def autopilot_model(cfg: vm.VehicleConfig, params: Params) -> vm.VehicleConfig:
-    """The first-order-lag model ``cfg`` under the autopilot's ATC_* limits.
+def autopilot_model(cfg, params: Params):
+    """The model ``cfg`` under the autopilot's parameters.
+
+    The ``ardupilot_boat`` model (:class:`sitl.boat.BoatConfig`) runs Rover's controllers, so the
+    ATC_* and CRUISE_* parameters become its gains and limits (:func:`sitl.boat.with_params`).
 
     The lag model has no setpoint shaper of its own, so ATC_STR_RAT_MAX, ATC_STR_ACC_MAX,
     ATC_ACCEL_MAX and ATC_DECEL_MAX (0: ATC_ACCEL_MAX) cap its turn-rate, angular-acceleration,
     acceleration and deceleration limits. ArduPilot's defaults lie above the default model's own
     limits, so at defaults this returns the same vehicle."""
+    if isinstance(cfg, boat.BoatConfig):
+        return boat.with_params(cfg, params)
     accel = params["ATC_ACCEL_MAX"]
     decel = params["ATC_DECEL_MAX"] if params["ATC_DECEL_MAX"] > 0.0 else accel
     own_decel = cfg.decel_max_mss if cfg.decel_max_mss > 0.0 else cfg.accel_max_mss
@@ -676,6 +682,8 @@ class RoverVehicle:
     def _ground_velocity(self):
         s = self.state
         v = s.R[:, 0] * s.speed_ms + self.current.velocity_ned(self.t, s.pos_ned_m)[:2]
+        if s.sway_ms != 0.0:  # a model with sway (sitl.boat) slips sideways in turns
+            v = v + s.R[:, 1] * s.sway_ms
         return float(v[0]), float(v[1])
 
     def _message(self, mid: int):
@@ -704,7 +712,7 @@ class RoverVehicle:
         gs = math.hypot(vn, ve)
         if mid == M.MAVLINK_MSG_ID_VFR_HUD:
             return M.MAVLink_vfr_hud_message(s.speed_ms, gs, int(math.degrees(yaw) % 360),
-                                             int(round(100 * self._cmd[0] / self.model.speed_max_ms)),
+                                             self._throttle_pct(),
                                              float(self.home[2]), 0.0)
         if not self.has_origin:
             if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
@@ -725,6 +733,14 @@ class RoverVehicle:
                                                  int(round(lon * 1e7)), int(round(alt * 1000)), 80, 120,
                                                  int(round(gs * 100)), cog, 12)
         return None
+
+    def _throttle_pct(self) -> int:
+        """VFR_HUD's throttle: the boat model's own output; for the lag model, which has none, the
+        speed demand as a share of its top speed."""
+        inner = self.state.inner
+        if len(inner) == 9:
+            return int(round(100 * inner[7]))
+        return int(round(100 * self._cmd[0] / self.model.speed_max_ms))
 
     def _heartbeat(self):
         mav_type = M.MAV_TYPE_SURFACE_BOAT if self.is_boat else M.MAV_TYPE_GROUND_ROVER
