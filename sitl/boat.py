@@ -12,7 +12,8 @@ Inner loop, per sub-step ``h`` (ArduPilot runs it at 50 Hz: ``h <= SUBSTEP_S``):
     u_d <- u_d + clip(u_cmd - u_d, -a h, a h)          a = ATC_ACCEL_MAX, or ATC_DECEL_MAX when |u_cmd| < |u_d|
     e_u  = u_d - u
     I_u <- clip(I_u + K_I,u e_u h, -IMAX_u, IMAX_u)     (frozen while the throttle is saturated that way)
-    thr  = clip(u_d thr_c / u_c + K_P,u e_u + I_u + K_D,u de_u/dt, -1, 1)   (CRUISE_THROTTLE/CRUISE_SPEED)
+    thr  = clip(u_d thr_c / u_c + K_P,u e_u + I_u + K_D,u de_u/dt, -1, 1)   (CRUISE_THROTTLE/CRUISE_SPEED;
+                                                                            no feed-forward if u_c = 0)
            thr = 0 and I_u = 0 when u_d = 0 and |u| < ATC_STOP_SPEED (stopped)
     r_d <- clip(r_d + clip(r_cmd - r_d, -b h, b h), -r_max, r_max)      b = ATC_STR_ACC_MAX, r_max = ATC_STR_RAT_MAX
     e_r  = r_d - r
@@ -158,8 +159,7 @@ class BoatConfig:
                 raise ConfigError(f"{where}.{f.name}: must be a finite number, got {v!r}")
             if f.name != "speed_min_ms" and v < 0.0:
                 raise ConfigError(f"{where}.{f.name}: must be >= 0, got {v!r}")
-        for name in ("m11_kg", "m22_kg", "m33_kgm2", "thrust_max_n", "moment_max_nm", "rate_max_rads",
-                     "cruise_speed_ms"):
+        for name in ("m11_kg", "m22_kg", "m33_kgm2", "thrust_max_n", "moment_max_nm", "rate_max_rads"):
             if getattr(self, name) <= 0.0:
                 raise ConfigError(f"{where}.{name}: must be > 0, got {getattr(self, name)!r}")
         if self.x_u + self.x_uu <= 0.0 or self.y_v + self.y_vv <= 0.0 or self.n_r + self.n_rr <= 0.0:
@@ -204,7 +204,7 @@ def with_params(cfg: BoatConfig, params) -> BoatConfig:
         rate_max_rads=math.radians(rate) if rate > 0.0 else cfg.rate_max_rads,
         accel_max_mss=params["ATC_ACCEL_MAX"], decel_max_mss=params["ATC_DECEL_MAX"],
         ang_accel_max_radss=math.radians(params["ATC_STR_ACC_MAX"]),
-        cruise_speed_ms=max(params["CRUISE_SPEED"], 1e-3), cruise_throttle=params["CRUISE_THROTTLE"] / 100.0,
+        cruise_speed_ms=params["CRUISE_SPEED"], cruise_throttle=params["CRUISE_THROTTLE"] / 100.0,
         stop_speed_ms=params["ATC_STOP_SPEED"],
         speed_p=params["ATC_SPEED_P"], speed_i=params["ATC_SPEED_I"], speed_d=params["ATC_SPEED_D"],
         speed_imax=params["ATC_SPEED_IMAX"],
@@ -256,7 +256,8 @@ def _speed_loop(c: BoatConfig, u: float, u_cmd: float, ud: float, iu: float, eu0
         return ud, 0.0, eu, 0.0
     if not ((eu > 0.0 and thr0 >= 1.0) or (eu < 0.0 and thr0 <= -1.0)):
         iu = _clip(iu + c.speed_i * eu * h, c.speed_imax)
-    thr = ud * c.cruise_throttle / c.cruise_speed_ms + c.speed_p * eu + iu + c.speed_d * (eu - eu0) / h
+    ff = ud * c.cruise_throttle / c.cruise_speed_ms if c.cruise_speed_ms > 0.0 else 0.0  # none at 0, as Rover
+    thr = ff + c.speed_p * eu + iu + c.speed_d * (eu - eu0) / h
     return ud, iu, eu, _clip(thr, 1.0)
 
 

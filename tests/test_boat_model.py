@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import tomli_w
 
+from fleet.loopback import sitl_endpoints
 from fleet.metrics import compute_metrics
 from fleet.scenario import load_scenario
 from fleet.sim import simulate
@@ -109,6 +110,8 @@ def test_a_fleet_file_picks_it_per_vehicle_and_the_in_process_simulation_runs_it
     kinds = [type(v.model) for v in sc.vehicles]
     assert kinds == [vm.VehicleConfig, BoatConfig, vm.VehicleConfig]
     assert sc.vehicles[1].model.x_uu == 6.0
+    eps = sitl_endpoints(sc)                                # the loopback fleet's SITL vehicles too
+    assert [type(ep.entity.model) for ep in eps[:3]] == kinds
     m = compute_metrics(simulate(sc))
     assert m["setpoints_nan"] == 0 and m["setpoints_out_of_limits"] == 0
     assert m["vehicles"]["2"]["mpf_error_rms_m"] < 40.0
