@@ -71,6 +71,14 @@ def _gain_report(sc, metrics: dict, result) -> list[str]:
     return lines
 
 
+def _print_feasibility(sc) -> None:
+    """Before a run: which vehicles the mission will saturate, and where (fleet.feasibility)."""
+    from .feasibility import feasibility_lines
+
+    for line in feasibility_lines(sc):
+        print("feasibility: " + line, flush=True)
+
+
 def _sim_progress(sc, show: bool):
     """A progress bar on stderr (tqdm, the 'sim' extra) for ``simulate``'s ``progress``, and its closer."""
     if not show:
@@ -95,6 +103,7 @@ def cmd_sim(args) -> int:
                                       "name": f"{sc.name}+reports={','.join(args.target_reports) or 'pose'}"})
     if args.seed is not None or args.duration is not None or args.noise_free:
         sc = sc.with_overrides(seed=args.seed, duration_s=args.duration, noise_free=args.noise_free)
+    _print_feasibility(sc)
     writer = None
     if args.out:
         from .simout import RunDirWriter
@@ -276,6 +285,7 @@ def cmd_run(args) -> int:
     speedup = _run_speedup(args.speedup if args.speedup is not None else scn.speedup, args.wall_clock)
     print(f"{scn.name}: {len(scn.vehicles)} vehicles and the target in the SITL, one node per vehicle, MAVLink on "
           f"127.0.0.1; {duration:.0f} s simulated, {_clock_words(speedup, args.wall_clock)}")
+    _print_feasibility(scn)
     tl = scn.target_link
     if tl.source == "nmea2000":
         print(f"the nodes take the target from NMEA 2000 on {tl.n2k_interface}:{tl.n2k_channel}, where the SITL "

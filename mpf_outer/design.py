@@ -9,6 +9,9 @@
 * :func:`ultimate_bound` is the radius mu of the ball the error reaches
   (proof of Theorem 1), given the actual ||D|| and rho; :func:`steady_state_error`
   the closed-form equilibrium in a constant disturbance, bound met or not.
+* :func:`path_demand` is the feasibility check (ours): the worst speed through the water and
+  turn rate a path round a moving, turning target asks of a vehicle in a current, against its
+  limits (``mpf-fleet sim`` and ``run`` print it before they start).
 * :func:`consensus_report` gives the convergence rate ``k_c lambda_2(L)`` of
   (25) and warns when ``k_c lambda_max(L) T_msg >= 1``: a discrete consensus
   step with 1 Hz messages then overshoots (our rule of thumb for sampled
@@ -17,6 +20,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -149,3 +153,100 @@ def consensus_report(L, k_c: float, message_period_s: float) -> ConsensusReport:
     lam2 = float(eig[1]) if eig.size > 1 else 0.0
     return ConsensusReport(lambda_2=lam2, lambda_max=float(eig[-1]), k_c=float(k_c),
                            message_period_s=float(message_period_s))
+
+
+# -- feasibility: what the law will ask of each vehicle (ours: issue 11) -----------------------
+
+@dataclass(frozen=True)
+class FeasibilityReport:
+    """The worst speed through the water and turn rate a vehicle's path asks, against its limits.
+
+    From :func:`path_demand`; ``at_*`` say where and when the worst speed is asked."""
+
+    vehicle_id: object
+    speed_needed_ms: float
+    speed_max_ms: float
+    rate_needed_rads: float
+    rate_max_rads: float
+    at_gamma_m: float
+    at_t_s: float
+    at_radius_m: float
+    target_speed_ms: float
+    target_rate_rads: float
+    current_ms: float
+    path_kind: str = "path"
+
+    @property
+    def speed_ok(self) -> bool:
+        return self.speed_needed_ms <= self.speed_max_ms
+
+    @property
+    def rate_ok(self) -> bool:
+        return self.rate_needed_rads <= self.rate_max_rads
+
+    def describe(self) -> str:
+        where = (f"at gamma = {self.at_gamma_m:.0f} m of its {self.path_kind}, {self.at_radius_m:.0f} m from the "
+                 f"target, at t = {self.at_t_s:.0f} s with the target at {self.target_speed_ms:.2f} m/s turning "
+                 f"{math.degrees(self.target_rate_rads):.1f} deg/s and a {self.current_ms:.2f} m/s current against it")
+        parts = []
+        if not self.speed_ok:
+            parts.append(f"vehicle {self.vehicle_id} needs {self.speed_needed_ms:.2f} m/s {where}, against "
+                         f"{self.speed_max_ms:.2f} m/s")
+        if not self.rate_ok:
+            parts.append(f"vehicle {self.vehicle_id} needs {math.degrees(self.rate_needed_rads):.0f} deg/s of turn "
+                         f"rate against {math.degrees(self.rate_max_rads):.0f} deg/s")
+        if not parts:
+            parts.append(f"vehicle {self.vehicle_id} within its limits: at most {self.speed_needed_ms:.2f} of "
+                         f"{self.speed_max_ms:.2f} m/s and {math.degrees(self.rate_needed_rads):.0f} of "
+                         f"{math.degrees(self.rate_max_rads):.0f} deg/s")
+        return "; ".join(parts)
+
+
+STEERAGE_SPEED_MS = 0.3
+"""Below this ground speed of the virtual point a turn rate is not asked of the vehicle (ours)."""
+
+
+def path_demand(path, vd_ms: float, t_s, target_vel_body_ms, target_rate_rads, current_ms: float,
+                speed_max_ms: float, rate_max_rads: float, vehicle_id=None, samples: int = 360) -> FeasibilityReport:
+    """What following ``path`` (planar, in the target's frame) asks of a vehicle at steady state.
+
+    For each of ``samples`` points of the path and each instant of the target's motion (its
+    velocity in its own frame ``target_vel_body_ms`` (K, 2) and yaw rate ``target_rate_rads``
+    (K,) at times ``t_s``), the virtual point moves over ground, in the target's frame, at::
+
+        v_g = v_t^b + S(w_t) p + grad p gamma_dot,   gamma_dot = v_d + g_w   ((6), (23); v_r, g_e = 0)
+
+    and the vehicle must make ``|v_g| + |d_v|`` through the water when the current is against
+    it (the worst case of any direction), and turn at ``w_t + d(angle of v_g)/dgamma gamma_dot``
+    where the point moves at ``STEERAGE_SPEED_MS`` or more (slower, it can turn round instead).
+    Returns the worst of each over the path and the motion, against the limits."""
+    g = np.linspace(*path.gamma_span_m, samples, endpoint=not path.closed)
+    P = np.empty((samples, 2))
+    Gr = np.empty((samples, 2))
+    for i, gi in enumerate(g):
+        p, d = path.evaluate(float(gi))
+        P[i], Gr[i] = p[:2], d[:2]
+    vb = np.asarray(target_vel_body_ms, dtype=float).reshape(-1, 2)
+    w = np.asarray(target_rate_rads, dtype=float).reshape(-1)
+    t = np.asarray(t_s, dtype=float).reshape(-1)
+    Sp = np.stack([-P[:, 1], P[:, 0]], axis=1)                      # S p (per unit rate)
+    gg = np.einsum("ij,ij->i", Gr, Gr)
+    g_w = -w[:, None] * np.einsum("ij,ij->i", Gr, Sp)[None, :] / gg[None, :]        # (23), (K, G)
+    gdot = vd_ms + g_w
+    vg = vb[:, None, :] + w[:, None, None] * Sp[None] + Gr[None] * gdot[:, :, None]  # (K, G, 2)
+    speed = np.linalg.norm(vg, axis=2) + float(current_ms)
+    theta = np.unwrap(np.arctan2(vg[..., 1], vg[..., 0]), axis=1)
+    dg = np.gradient(g)
+    dtheta = np.gradient(theta, axis=1) / dg[None, :]
+    rate = np.abs(w[:, None] + dtheta * gdot)
+    # where the point nearly stops over ground its direction can flip at any rate: the vehicle
+    # slows there (or turns round, Remark 4.1) rather than turning at that rate
+    rate = np.where(np.linalg.norm(vg, axis=2) >= STEERAGE_SPEED_MS, rate, 0.0)
+    k, i = np.unravel_index(int(np.argmax(speed)), speed.shape)
+    return FeasibilityReport(
+        vehicle_id=vehicle_id, speed_needed_ms=float(speed[k, i]), speed_max_ms=float(speed_max_ms),
+        rate_needed_rads=float(rate.max()), rate_max_rads=float(rate_max_rads), at_gamma_m=float(g[i]),
+        at_t_s=float(t[k]), at_radius_m=float(np.linalg.norm(P[i])), target_speed_ms=float(np.linalg.norm(vb[k])),
+        target_rate_rads=float(w[k]), current_ms=float(current_ms),
+        path_kind=type(path).__name__.lower(),
+    )

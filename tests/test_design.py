@@ -1,5 +1,7 @@
 """The gain-design helper: bounds (12)/(19), the ball of Theorem 1, closed-form steady states, consensus."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -48,3 +50,58 @@ def test_consensus_report_rate_and_sampling_warning():
     assert ring5.lambda_2 == pytest.approx(2 - 2 * np.cos(2 * np.pi / 5))
     split = consensus_report(laplacian(4, [(0, 1), (2, 3)]), 0.1, 1.0)
     assert not split.connected and "not connected" in split.describe()
+
+
+# -- feasibility (path_demand) ------------------------------------------------------------------
+
+def test_path_demand_on_a_circle_around_a_straight_target_worked_by_hand():
+    """A 25 m circle at vd = 1 m/s round a target making 0.5 m/s straight ahead, a 0.25 m/s
+    current: the point moves over ground at 0.5 e_x + u (u the unit tangent), fastest where u =
+    e_x, 1.5 m/s, so 1.75 m/s through the water against the current (> 1.7); its direction turns
+    fastest where u = -e_x: |v x dv/dt| / |v|^2 = (1/R) |V - 1| / (V - 1)^2 = 1 / (25 * 0.5)
+    = 0.08 rad/s."""
+    from mpf_outer.design import path_demand
+    from mpf_outer.paths import Circle
+
+    t = np.arange(0.0, 10.0)
+    rep = path_demand(Circle(radius_m=25.0), 1.0, t, np.tile([0.5, 0.0], (10, 1)), np.zeros(10), 0.25,
+                      1.7, 1.0, vehicle_id=4, samples=3600)
+    assert rep.speed_needed_ms == pytest.approx(1.75, abs=1e-4)
+    assert rep.rate_needed_rads == pytest.approx(0.08, rel=2e-3)
+    assert rep.at_radius_m == pytest.approx(25.0) and not rep.speed_ok and rep.rate_ok
+    text = rep.describe()
+    assert "vehicle 4 needs 1.75 m/s" in text and "against 1.70 m/s" in text and "of its circle" in text
+
+
+def test_a_turning_target_does_not_load_a_circle_centred_on_it_but_loads_a_lemniscate():
+    """(23) moves gamma against the rotation, so on a circle round the target its turn costs no
+    speed; a figure-eight's far lobes move across the rotation: |w| * distance more."""
+    from mpf_outer.design import path_demand
+    from mpf_outer.paths import Circle, Lemniscate
+
+    t = np.arange(3.0)
+    still, turning = np.zeros(3), np.full(3, math.radians(3.0))
+    vb = np.tile([0.5, 0.0], (3, 1))
+    circle = Circle(radius_m=25.0)
+    a = path_demand(circle, 1.0, t, vb, still, 0.0, 1.7, 1.0)
+    b = path_demand(circle, 1.0, t, vb, turning, 0.0, 1.7, 1.0)
+    assert b.speed_needed_ms == pytest.approx(a.speed_needed_ms, abs=1e-6)
+    lem = Lemniscate(half_width_m=40.0, center_m=(0.0, 30.0))
+    c = path_demand(lem, 0.5, t, vb, still, 0.0, 1.7, 1.0)
+    d = path_demand(lem, 0.5, t, vb, turning, 0.0, 1.7, 1.0)
+    assert d.speed_needed_ms > c.speed_needed_ms + 1.0       # 0.052 rad/s at up to ~50 m
+    assert d.speed_needed_ms <= c.speed_needed_ms + math.radians(3.0) * lem.max_radius() + 1e-6
+
+
+def test_mpf_fleet_sim_says_before_it_runs_which_vehicle_the_mission_saturates(capsys):
+    """paper-dob3: vd 1.0 round a 0.5 m/s target in a 0.25 m/s current asks 1.75 m/s of a 1.7 m/s
+    LAUV where its circle runs with the target (the 4-6 % of steps the runs show saturated)."""
+    from fleet.cli import main
+
+    assert main(["sim", "paper-dob3", "--duration", "30", "--no-progress"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    warn = [ln for ln in out if ln.startswith("feasibility: ")]
+    assert len(warn) == 3 and all("needs 1.75 m/s" in ln and "against 1.70 m/s" in ln for ln in warn)
+    assert main(["sim", "survey-zigzag", "--duration", "30", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "feasibility: every vehicle within its limits (worst: vehicle 1" in out
