@@ -9,7 +9,9 @@
 3. encodes it with the autopilot's profile, which refuses a non-finite or out-of-limits
    setpoint (counted, never sent);
 4. hands what was sent to the pose predictor (the yaw rates in flight) and to the
-   :class:`~.nodeparts.EffectCheck` (does the vehicle do what it is told?).
+   :class:`~.nodeparts.EffectCheck` (does the vehicle do what it is told?);
+5. tells the operator when the law stays saturated, and when it no longer is
+   (:class:`~.nodeparts.SaturationWatch`).
 
 It counts into the node's :class:`~.node.NodeStats` and speaks through ``tell(*Say)``.
 """
@@ -17,6 +19,7 @@ It counts into the node's :class:`~.node.NodeStats` and speaks through ``tell(*S
 from __future__ import annotations
 
 from . import mavlink_adapter as ma
+from .nodeparts import SaturationWatch
 from .profiles import clamp_heading
 
 
@@ -30,6 +33,7 @@ class Helm:
         self.emit, self.tell = emit, tell
         self.heading_cmd = None
         self.applied = (0.0, 0.0)           # the speed and yaw rate last sent
+        self.saturation = SaturationWatch()
 
     def engaged(self, t: float, yaw: float) -> None:
         """Streaming starts at ``t`` with the vehicle heading ``yaw``."""
@@ -39,6 +43,10 @@ class Helm:
     def steer(self, t: float, profile, sp, pose, yaw: float, achieved: tuple) -> None:
         """The setpoint ``sp`` of the step at ``t``; ``pose`` as measured, ``yaw`` as the law saw it."""
         speed, rate = sp.speed_ms, sp.yaw_rate_rads
+        said = self.saturation.add(t, sp, self.controller.config.limits)
+        if said is not None:
+            self.stats.saturation_reports += 1
+            self.tell(said)
         factor, rate, said = self.separation.step(t, pose.pos_ned_m, pose.yaw_rad, rate)
         self.tell(*said)
         if factor < 1.0:

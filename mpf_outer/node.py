@@ -163,6 +163,7 @@ class NodeStats:
     engagements: int = 0
     separation_steps: int = 0              # control steps slowed or stopped for separation
     ignored_setpoint_reports: int = 0
+    saturation_reports: int = 0            # "saturated for 5 s" / "no longer saturated" said
     autopilot_restarts: int = 0            # its time_boot_ms went back
     control_steps: int = 0
     late_steps: int = 0                    # taken > 3/4 period after their grid instant (a starved loop)

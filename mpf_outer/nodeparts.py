@@ -344,6 +344,48 @@ class TargetWatch:
         return est, kind, said, just_lost
 
 
+class SaturationWatch:
+    """Tell the operator, once, when the law has been saturated for ``hold_s`` (the sea asks more
+    than the vehicle can give: it will fall behind its point), and once when it has been free
+    of it for ``hold_s`` again. Saturated means :attr:`Setpoint.saturated` (clamped, turning
+    round, or slew-limited) in at least 80 % of the steps of the last ``hold_s``; free, in at
+    most 20 %. A warning names the largest speed and rate the law asked in that window against
+    the limits."""
+
+    def __init__(self, hold_s: float = 5.0):
+        self.hold_s = hold_s
+        self.saturated = False
+        self.episodes = 0
+        self._steps: deque = deque()           # (t, saturated, law speed, law rate)
+        self._since = None
+
+    def add(self, t: float, sp, limits) -> Say | None:
+        """The setpoint ``sp`` of the step at ``t``; what to say when the verdict changes."""
+        if getattr(sp, "mode", "law") not in ("law", "turning"):
+            self._steps.clear()                 # a stop (no target, bad input) is not saturation
+            return None
+        rates = getattr(sp, "law_rates_rads", ())
+        self._steps.append((t, bool(getattr(sp, "saturated", False)), getattr(sp, "law_speed_ms", sp.speed_ms),
+                            rates[-1] if rates else 0.0))
+        while self._steps and self._steps[0][0] < t - self.hold_s:
+            self._steps.popleft()
+        if t - self._steps[0][0] < 0.95 * self.hold_s:
+            return None                          # not a full window yet
+        share = sum(s[1] for s in self._steps) / len(self._steps)
+        if not self.saturated and share >= 0.8:
+            self.saturated, self._since = True, t
+            self.episodes += 1
+            v = max(s[2] for s in self._steps)
+            r = max(abs(s[3]) for s in self._steps)
+            return Say(f"mpf: saturated for {self.hold_s:.0f} s: the law asks up to {v:.2f} m/s and "
+                       f"{math.degrees(r):.0f} deg/s against {limits.speed_max_ms:.2f} m/s and "
+                       f"{math.degrees(limits.rate_max_rads):.0f} deg/s; falling behind", M.MAV_SEVERITY_WARNING)
+        if self.saturated and share <= 0.2:
+            self.saturated = False
+            return Say(f"mpf: no longer saturated (after {t - self._since:.0f} s)")
+        return None
+
+
 class EffectCheck:
     """Guided setpoints are never acknowledged: compare what the vehicle does with what it is told.
 
@@ -449,4 +491,4 @@ class Waiting:
 
 __all__ = ["Say", "Pose", "StampMapper", "VehicleClock", "Command", "CommandQueue", "ControlGrid", "Every",
            "SeparationGuard",
-           "TargetWatch", "EffectCheck", "Reports", "Waiting", "OTHERS_FRESH_S", "DEADLOCK_S"]
+           "TargetWatch", "SaturationWatch", "EffectCheck", "Reports", "Waiting", "OTHERS_FRESH_S", "DEADLOCK_S"]

@@ -105,3 +105,37 @@ def test_the_target_watch_says_each_change_once_and_knows_a_fresh_loss():
     assert w.judge(None)[2] is None                       # the same fault: nothing more to say
     est, kind, said, lost = w.judge(fine)
     assert est is fine and said.text == "mpf: target back: following" and not w.lost
+
+
+def test_saturation_watch_says_once_when_the_law_stays_saturated_and_once_when_it_is_free():
+    from types import SimpleNamespace as NS
+
+    from mpf_outer.config import Limits
+    from mpf_outer.nodeparts import SaturationWatch
+
+    w, lim, said = SaturationWatch(hold_s=5.0), Limits(), []
+
+    def step(k, sat, v=1.0, mode="law"):
+        s = w.add(0.1 * k, NS(mode=mode, saturated=sat, law_speed_ms=v, law_rates_rads=(0.2,), speed_ms=v), lim)
+        if s is not None:
+            said.append((round(0.1 * k, 1), s))
+
+    for k in range(30):
+        step(k, k % 2 == 0)                   # half the steps: flickering, not saturated
+    assert said == []
+    for k in range(30, 120):
+        step(k, True, v=2.1 if k == 50 else 1.8)
+    # 80 % of the 5 s window's 51 steps: the 30 since 3.0 s, 11 of the flickering ones, at 5.9 s
+    assert [t for t, _ in said] == [pytest.approx(5.9, abs=0.15)]
+    assert said[0][1].severity == M.MAV_SEVERITY_WARNING
+    assert "saturated for 5 s: the law asks up to 2.10 m/s and 11 deg/s against 1.70 m/s and 57 deg/s" \
+        in said[0][1].text
+    for k in range(120, 250):
+        step(k, False)
+    # at most 20 % (10 of 51) saturated: from 16.0 s
+    assert [t for t, _ in said][1] == pytest.approx(16.0, abs=0.15) and len(said) == 2
+    assert said[1][1].text == "mpf: no longer saturated (after 10 s)"
+    assert w.episodes == 1 and not w.saturated
+    for k in range(250, 400):
+        step(k, True, mode="no_target")       # a stop is not saturation
+    assert len(said) == 2
