@@ -41,8 +41,9 @@ def _takes_t0(tgt) -> bool:
 
 
 def feasibility(sc) -> list[FeasibilityReport]:
-    """One :class:`FeasibilityReport` per vehicle of a planar scenario (none for a 3D one)."""
-    if sc.dim != 2:
+    """One :class:`FeasibilityReport` per vehicle of a planar scenario with a target model (none
+    for a 3D one, or for an ``external`` target, whose motion is not known before the run)."""
+    if sc.dim != 2 or sc.target is None:
         return []
     t, vb, w, cur = _target_motion(sc)
     out = []
