@@ -190,18 +190,22 @@ class _Network:
                 # extra: only the fields reported, and of those what the nodes fuse
                 fleet.ests[i].update(t_fix, pos, yaw, **{k: v for k, v in extra.items() if k in self.fused})
             else:
-                j, gamma_j, rate_j, t_j = payload
+                j, gamma_j, rate_j, t_j, ref = payload
                 fleet.ctrls[i].receive_neighbour(ids[j], gamma_j, rate_j, t_j)
+                if ref is not None:                    # adaptive_speed: the capability it forwards
+                    fleet.ctrls[i].receive_reference(*ref)
 
     def send_gammas(self, t: float, fleet: "_Fleet", sps: list) -> None:
-        """Each vehicle whose turn it is sends ``(gamma, gamma_dot, t)`` to its neighbours."""
+        """Each vehicle whose turn it is sends ``(gamma, gamma_dot, t)`` to its neighbours, and with
+        ``adaptive_speed`` the capability entry it forwards, in the same message (one loss draw)."""
         for i in range(len(self.next_nb)):
             if self.next_nb[i] <= t + 1e-9:
                 self.next_nb[i] += self.nb_period
+                ref = fleet.ctrls[i].reference_message(t)
                 for j in self.neighbours[i]:
                     arr = self.nb_links[(i, j)].arrival(t)
                     if arr is not None:
-                        self.queue.send(arr, "gamma", j, (i, fleet.ctrls[i].gamma, sps[i].gamma_dot, t))
+                        self.queue.send(arr, "gamma", j, (i, fleet.ctrls[i].gamma, sps[i].gamma_dot, t, ref))
 
     def lost(self) -> dict:
         return {

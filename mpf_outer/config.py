@@ -147,6 +147,15 @@ class ControllerConfig:
     k_w2: float = 1.0
     neighbour_timeout_s: float = 5.0
     limits: Limits = field(default_factory=Limits)
+    # The formation slows together (ours, coordination.ReferenceSpeed): v_d in (6) becomes the
+    # progress of the vehicle held back most, v_d + min(0, g_e), flooded over the graph in the
+    # neighbour messages; it falls at up to adaptive_down_ms2, recovers at up to
+    # adaptive_up_ms2, and an entry ages out after adaptive_expire_s. Off: the paper's constant v_d.
+    adaptive_speed: bool = False
+    adaptive_down_ms2: float = 0.2
+    adaptive_up_ms2: float = 0.05
+    adaptive_expire_s: float = 5.0
+    adaptive_tau_s: float = 0.5
 
     def __post_init__(self):
         if self.dim not in (2, 3):
@@ -165,12 +174,14 @@ class ControllerConfig:
             if n == 3 and not isinstance(v, (int, float)) and len(tuple(v)) == 2:
                 v = (*tuple(v), tuple(v)[-1])
             set_(name, _vector(f"controller.{name}", v, n, positive=True))
-        for name in ("vd_ms", "k_e", "eta_sat_m", "eps_w_m", "k_w1", "k_w2", "neighbour_timeout_s"):
+        for name in ("vd_ms", "k_e", "eta_sat_m", "eps_w_m", "k_w1", "k_w2", "neighbour_timeout_s",
+                     "adaptive_down_ms2", "adaptive_up_ms2", "adaptive_expire_s", "adaptive_tau_s"):
             set_(name, _finite(f"controller.{name}", getattr(self, name), positive=True))
         for name in ("k_c", "rho_ms"):
             set_(name, _finite(f"controller.{name}", getattr(self, name), nonneg=True))
-        if not isinstance(self.observer, bool):
-            raise ConfigError(f"controller.observer: expected true or false, got {self.observer!r}")
+        for name in ("observer", "adaptive_speed"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"controller.{name}: expected true or false, got {getattr(self, name)!r}")
         if not isinstance(self.limits, Limits):
             raise ConfigError(f"controller.limits: expected a Limits, got {type(self.limits).__name__}")
         # Delta must be invertible for this epsilon (raises RankDeficientError).

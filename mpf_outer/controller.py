@@ -106,6 +106,10 @@ class CmpfController:
         self._Dpinv = law.delta_pinv(self._eps)
         self._period = path.period if path.closed else None
         self.neighbours = coord.NeighbourTable(timeout_s=config.neighbour_timeout_s)
+        self.reference = coord.ReferenceSpeed(
+            config.vd_ms, vehicle_id, down_ms2=config.adaptive_down_ms2, up_ms2=config.adaptive_up_ms2,
+            expire_s=config.adaptive_expire_s, tau_s=config.adaptive_tau_s,
+        ) if config.adaptive_speed else None
         self.observer = (
             DisturbanceObserver(n, config.k1, config.k2, config.k_w1, config.k_w2)
             if config.observer
@@ -125,6 +129,23 @@ class CmpfController:
     def receive_neighbour(self, neighbour_id, gamma: float, gamma_rate: float, t_stamp: float) -> bool:
         """A neighbour's path variable (and its rate) stamped at ``t_stamp``."""
         return self.neighbours.receive(neighbour_id, gamma, gamma_rate, t_stamp)
+
+    def receive_reference(self, origin, capability_ms: float, t_origin: float) -> bool:
+        """A capability entry ``(origin, c, t_origin)`` a neighbour forwarded (``adaptive_speed``)."""
+        return self.reference is not None and self.reference.receive(origin, capability_ms, t_origin)
+
+    def reference_message(self, t: float):
+        """``(origin, c, t_origin)`` to send to the neighbours, or None (``adaptive_speed`` off)."""
+        return None if self.reference is None else self.reference.message(t)
+
+    def _v_ref(self, t: float, dt: float, g_e: float) -> float:
+        """The formation's speed in (6): v_d, or with ``adaptive_speed`` the slowest other vehicle's
+        progress ``v_d + min(0, g_e_j)`` (coordination.ReferenceSpeed), after this one's ``g_e``."""
+        ref = self.reference
+        if ref is None:
+            return self.config.vd_ms
+        ref.measure(t, self.config.vd_ms + min(0.0, g_e), dt)
+        return ref.update(t, dt)
 
     @property
     def gamma_dot(self) -> float:
@@ -204,7 +225,7 @@ class CmpfController:
         _, g_e = coord.error_correction(e, R, R_t, grad, cfg.k_e, cfg.eta_sat_m)
         g_w = coord.rotation_correction(p_path, grad, w_t)
         v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
-        gamma_dot = coord.path_variable_rate(cfg.vd_ms, v_r, g_e, g_w)
+        gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
 
         # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).
         ff = law.feedforward(R, R_t, v_t, w_t, p_path, grad, gamma_dot)
@@ -252,7 +273,7 @@ class CmpfController:
         _, g_e = coord.planar_error_correction(ex, ey, c, s, ct, st, gx, gy, cfg.k_e, cfg.eta_sat_m)
         g_w = coord.planar_rotation_correction(ppx, ppy, gx, gy, w_t)
         v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
-        gamma_dot = coord.path_variable_rate(cfg.vd_ms, v_r, g_e, g_w)
+        gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
         # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).
         ffx, ffy = law.planar_feedforward(c, s, ct, st, v_tn, v_te, w_t, ppx, ppy, gx, gy, gamma_dot)
         wx, wy = law.planar_sliding_term(ex, ey, cfg.rho_ms, cfg.eps_w_m)

@@ -11,6 +11,10 @@ Neighbour path variables arrive as messages at about 1 Hz; between messages
 (not only held) and forgets it after a timeout, so a silent neighbour stops
 pulling on the consensus instead of pulling towards a stale value.
 
+With ``adaptive_speed`` (ours, :class:`ReferenceSpeed`) the formation's ``v_d`` in (6) becomes
+a fleet-wide reference speed ``v_ref(t) <= v_d``, the progress of the vehicle held back most,
+so that a vehicle the sea saturates is not left behind.
+
 Each term has one home here; (21) and (23) have a ``planar_*`` form beside
 the n-D one, on floats for n = 2 (see :mod:`.law`), tested to agree with it.
 """
@@ -157,3 +161,100 @@ def laplacian(n_vehicles: int, edges) -> np.ndarray:
             continue
         A[i, j] = A[j, i] = 1.0
     return np.diag(A.sum(axis=1)) - A
+
+
+# -- the formation's reference speed (ours: issue 11) ------------------------------------------
+
+@dataclass
+class ReferenceSpeed:
+    """The fleet's reference speed ``v_ref(t)`` in (6): the slowest other vehicle's progress (ours).
+
+    A vehicle's progress is ``c_i = v_d + min(0, g_e_i)``: the speed its own virtual point moves
+    along the path when (21) holds the point back for a vehicle that cannot keep up (saturated,
+    or behind for any reason), low-pass filtered over ``tau_s``. Entries flood the graph: a
+    vehicle sends the smallest fresh entry of its table as ``(origin, c, t_origin)`` (the
+    origin's id and the time it was measured), keeps for each origin the newest entry it hears,
+    and forgets entries older than ``expire_s``, so a vehicle that recovers stops holding the
+    fleet back once its old entry has aged out everywhere. Then::
+
+        v_ref_i = rate-limited min(v_d, min over the OTHER vehicles' fresh entries c_j)
+
+    falling at up to ``down_ms2`` and rising at up to ``up_ms2``, back to ``v_d`` when nobody is
+    held back. Its own entry is left out: its own point already waits through its ``g_e``. A
+    vehicle whose neighbours send no entries (nodes without the option) has ``v_d``: it behaves
+    as today.
+
+    What is kept of Theorem 3 and what is ours. Once the flood is complete every vehicle but
+    the slowest has the same ``v_ref``, and the slowest's own point runs at ``v_d + g_e`` =
+    ``v_ref``: so all points progress alike and the disagreement does not grow while one vehicle
+    is held back, where with the paper's constant ``v_d`` it grows until the consensus (24)
+    term ``k_c sum (gamma_i - gamma_j)`` balances the held-back vehicle's ``g_e`` (a
+    disagreement of order ``|g_e| / k_c``). The consensus error dynamics are the paper's with
+    the differences of ``v_ref`` as an input; these are bounded by ``|g_e| <= k_e eta_sat`` and
+    last only while a change floods the graph (its diameter times the message period, plus
+    losses) and the rate limits act, so by input-to-state stability of the Laplacian dynamics the
+    disagreement stays bounded and returns to the paper's behaviour once the flood is complete.
+    The path-following error dynamics (Theorems 1-2) do not see ``v_ref``: the law's
+    feed-forward uses ``gamma_dot`` itself. Nothing here makes a demanding stretch feasible: it
+    only keeps the formation from leaving behind the vehicle that meets it."""
+
+    v_d: float
+    own_id: object = None
+    down_ms2: float = 0.2
+    up_ms2: float = 0.05
+    expire_s: float = 5.0
+    tau_s: float = 0.5
+    value: float = None
+    capability: float = None
+    invalid_dropped: int = 0
+    _table: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.value is None:
+            self.value = self.v_d
+
+    def measure(self, t: float, c: float, dt: float) -> None:
+        """This vehicle's progress ``c`` at ``t`` (filtered with ``tau_s``)."""
+        if not math.isfinite(c):
+            return
+        c = min(max(c, 0.0), self.v_d)
+        if self.capability is None or dt <= 0.0:
+            self.capability = c if self.capability is None else self.capability
+        else:
+            self.capability += (c - self.capability) * min(1.0, dt / self.tau_s)
+        self._table[self.own_id] = (self.capability, t)
+
+    def receive(self, origin, c: float, t_origin: float) -> bool:
+        """A neighbour's entry; kept when newer than what is held for ``origin`` (never our own)."""
+        if not (math.isfinite(c) and math.isfinite(t_origin)) or c < 0.0:
+            self.invalid_dropped += 1
+            return False
+        if origin == self.own_id:
+            return False
+        held = self._table.get(origin)
+        if held is not None and t_origin <= held[1]:
+            return False
+        self._table[origin] = (c, t_origin)
+        return True
+
+    def _fresh(self, t: float):
+        return [(c, o, to) for o, (c, to) in self._table.items() if t - to <= self.expire_s]
+
+    def update(self, t: float, dt: float) -> float:
+        """``v_ref`` at ``t``, rate-limited from its last value over ``dt``."""
+        fresh = self._fresh(t)
+        goal = min([self.v_d] + [c for c, o, _ in fresh if o != self.own_id])  # the others' (own: g_e already)
+        if dt > 0.0:
+            lo, hi = self.value - self.down_ms2 * dt, self.value + self.up_ms2 * dt
+            self.value = min(max(goal, lo), hi)
+        return self.value
+
+    def message(self, t: float):
+        """``(origin, c, t_origin)``: the smallest fresh entry, what to send (the arguments of
+        :meth:`receive`); None before any."""
+        fresh = self._fresh(t)
+        if not fresh:
+            return None
+        c, o, to = min(fresh, key=lambda e: e[0])
+        return o, c, to
+

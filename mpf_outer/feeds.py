@@ -155,6 +155,8 @@ class NeighbourFeed:
 
     def handle(self, src: int, msg, t: float, fleet_offset_s: float | None) -> str:
         """Neighbour ``src``'s message heard at ``t``; ``fleet_offset_s``: our clock minus fleet time."""
+        if ma.debug_vect_name(msg) == ma.REFERENCE_NAME:
+            return self._reference(msg, t, fleet_offset_s)
         val = ma.neighbour_from_message(msg)
         if val is None:
             return self.REJECTED
@@ -164,6 +166,20 @@ class NeighbourFeed:
         t_stamp = t_fleet + fleet_offset_s
         if t_stamp > t + 1.0 or not self.controller.receive_neighbour(src, gamma, rate, t_stamp):
             return self.REJECTED                # from the future, not finite, or older than the last
+        return self.TAKEN
+
+    def _reference(self, msg, t: float, fleet_offset_s: float | None) -> str:
+        """An ``mpf_vref`` entry (adaptive_speed): into the controller's reference table."""
+        val = ma.reference_from_message(msg)
+        if val is None:
+            return self.REJECTED
+        if fleet_offset_s is None or self.controller.reference is None:
+            return self.IGNORED                 # no fleet time yet, or the option is off here
+        origin, c, t_fleet = val
+        t_stamp = t_fleet + fleet_offset_s
+        if t_stamp > t + 1.0:
+            return self.REJECTED
+        self.controller.receive_reference(origin, c, t_stamp)   # an older entry than held is no news
         return self.TAKEN
 
 

@@ -31,6 +31,11 @@ mavlink-router and autopilot links): ``name = "mpf_gamma"``,
 metres as a float32 pair (x = float32(gamma), y = float32(gamma - x)), which
 keeps gamma to better than 1e-7 m relative -- 0.06 mm at 1e6 m, where one
 float32 alone would only resolve 6 cm -- and ``z`` = gamma_dot (float32).
+With ``adaptive_speed`` (coordination.ReferenceSpeed) each is followed by a second
+``DEBUG_VECT``, ``name = "mpf_vref"``: ``time_usec`` = the fleet time at which the entry was
+measured by its origin, ``x`` = the origin's progress speed (m/s), ``y`` = the origin's vehicle
+id, ``z`` = 0 (reserved). A node that does not know the name ignores it, and a node whose
+neighbours send none has only its own entry (it then behaves as without the option).
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ ROVER_TYPE_MASK = 0x05C7          # ignore position, acceleration, yaw; use velo
 PX4_ROVER_TYPE_MASK = 0x09C7      # ignore position, acceleration, yaw rate; use velocity and yaw
 ATTITUDE_RATES_TYPE_MASK = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 NEIGHBOUR_NAME = b"mpf_gamma"
+REFERENCE_NAME = b"mpf_vref"
 PX4_STOP_SPEED_MS = 1e-3
 
 class SetpointError(MpfError, ValueError):
@@ -257,6 +263,29 @@ def neighbour_message(gamma_m: float, gamma_rate_ms: float, t_fleet_s: float):
     hi = float(np.float32(gamma_m))
     lo = float(np.float32(gamma_m - hi))
     return M.MAVLink_debug_vect_message(NEIGHBOUR_NAME, int(round(t_fleet_s * 1e6)), hi, lo, float(gamma_rate_ms))
+
+
+def reference_message(origin_id: int, capability_ms: float, t_fleet_s: float):
+    """DEBUG_VECT carrying one reference-speed entry (see the module docstring)."""
+    if not (math.isfinite(capability_ms) and math.isfinite(t_fleet_s)) or t_fleet_s < 0 or capability_ms < 0:
+        raise SetpointError(f"bad reference entry {(origin_id, capability_ms, t_fleet_s)}")
+    return M.MAVLink_debug_vect_message(REFERENCE_NAME, int(round(t_fleet_s * 1e6)), float(capability_ms),
+                                        float(origin_id), 0.0)
+
+
+def debug_vect_name(msg) -> bytes:
+    name = msg.name if isinstance(msg.name, bytes) else msg.name.encode()
+    return name.rstrip(b"\0")
+
+
+def reference_from_message(msg) -> tuple[int, float, float] | None:
+    """(origin vehicle id, progress speed m/s, t_fleet_s) from an ``mpf_vref`` DEBUG_VECT, or None."""
+    if debug_vect_name(msg) != REFERENCE_NAME:
+        return None
+    c, origin, t = float(msg.x), float(msg.y), msg.time_usec * 1e-6
+    if not (math.isfinite(c) and math.isfinite(origin)) or c < 0.0 or origin != int(origin) or not 0 <= origin < 1 << 24:
+        return None
+    return int(origin), c, t
 
 
 def neighbour_from_message(msg) -> tuple[float, float, float] | None:

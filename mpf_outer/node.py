@@ -420,6 +420,6 @@ class NodeCore:
                                                        (b"mpf_state", float(STATE_CODES[self.state]))))
         try:
             self._out += self.reports.neighbour(t, self.controller.gamma, self.controller.gamma_dot,
-                                                self.fleet_offset_s)
+                                                self.fleet_offset_s, self.controller.reference_message(t))
         except ma.SetpointError:
             self.stats.setpoints_refused += 1

@@ -443,13 +443,19 @@ class Reports:
             return []
         return [ma.named_value(t, name, value) for name, value in values() if math.isfinite(value)]
 
-    def neighbour(self, t: float, gamma: float, gamma_dot: float, fleet_offset_s: float | None) -> list:
-        """The path variable's DEBUG_VECT when due (raises :class:`~.mavlink_adapter.SetpointError`
-        for a value that must not go out)."""
+    def neighbour(self, t: float, gamma: float, gamma_dot: float, fleet_offset_s: float | None,
+                  reference=None) -> list:
+        """The path variable's DEBUG_VECT when due, and the reference-speed entry ``reference``
+        ``(origin, c, t_origin)`` if given (raises :class:`~.mavlink_adapter.SetpointError` for a
+        value that must not go out)."""
         if not self.has_neighbours or not self._neighbours.due(t):
             return []
-        t_fleet = t - fleet_offset_s if fleet_offset_s is not None else t
-        return [ma.neighbour_message(gamma, gamma_dot, t_fleet)]
+        off = fleet_offset_s if fleet_offset_s is not None else 0.0
+        out = [ma.neighbour_message(gamma, gamma_dot, t - off)]
+        if reference is not None:
+            origin, c, t_origin = reference
+            out.append(ma.reference_message(origin, c, t_origin - off))
+        return out
 
     def heard(self, live: set) -> list:
         """What to say of the neighbours that fell silent or were heard since the last call."""
