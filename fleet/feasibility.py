@@ -61,6 +61,9 @@ def feasibility_lines(sc) -> list[str]:
         return []
     bad = [r for r in reports if not (r.speed_ok and r.rate_ok)]
     if bad:
-        return [r.describe() + " (saturated at moments: the formation falls behind there)" for r in bad]
+        slows = all(v.controller.adaptive_speed for v in sc.vehicles)
+        then = ("the formation slows for it there (adaptive_speed)" if slows else
+                "it falls behind there; [controller] adaptive_speed = true slows the formation for it")
+        return [f"{r.describe()} (saturated at moments: {then})" for r in bad]
     worst = max(reports, key=lambda r: r.speed_needed_ms / r.speed_max_ms)
     return [f"every vehicle within its limits (worst: {worst.describe()})"]
