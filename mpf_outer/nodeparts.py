@@ -377,9 +377,9 @@ class SaturationWatch:
             self.episodes += 1
             v = max(s[2] for s in self._steps)
             r = max(abs(s[3]) for s in self._steps)
-            return Say(f"mpf: saturated for {self.hold_s:.0f} s: the law asks up to {v:.2f} m/s and "
-                       f"{math.degrees(r):.0f} deg/s against {limits.speed_max_ms:.2f} m/s and "
-                       f"{math.degrees(limits.rate_max_rads):.0f} deg/s; falling behind", M.MAV_SEVERITY_WARNING)
+            return Say(f"mpf: saturated for {self.hold_s:.0f} s (clamped, slew-limited or turning round): the law "
+                       f"asks up to {v:.2f} m/s and {math.degrees(r):.0f} deg/s against {limits.speed_max_ms:.2f} m/s "
+                       f"and {math.degrees(limits.rate_max_rads):.0f} deg/s", M.MAV_SEVERITY_WARNING)
         if self.saturated and share <= 0.2:
             self.saturated = False
             return Say(f"mpf: no longer saturated (after {t - self._since:.0f} s)")

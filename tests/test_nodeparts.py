@@ -128,8 +128,8 @@ def test_saturation_watch_says_once_when_the_law_stays_saturated_and_once_when_i
     # 80 % of the 5 s window's 51 steps: the 30 since 3.0 s, 11 of the flickering ones, at 5.9 s
     assert [t for t, _ in said] == [pytest.approx(5.9, abs=0.15)]
     assert said[0][1].severity == M.MAV_SEVERITY_WARNING
-    assert "saturated for 5 s: the law asks up to 2.10 m/s and 11 deg/s against 1.70 m/s and 57 deg/s" \
-        in said[0][1].text
+    assert said[0][1].text == ("mpf: saturated for 5 s (clamped, slew-limited or turning round): the law asks up "
+                               "to 2.10 m/s and 11 deg/s against 1.70 m/s and 57 deg/s")
     for k in range(120, 250):
         step(k, False)
     # at most 20 % (10 of 51) saturated: from 16.0 s
