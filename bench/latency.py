@@ -293,6 +293,8 @@ def measure(loop: Loop, samples: list, seconds: float) -> dict:
     shells = loop.shells
     loop.window = win = Window(shells, samples)
     sent0 = sum(sh.node.stats.setpoints_sent for sh in shells)
+    steps0 = sum(sh.node.stats.control_steps for sh in shells)
+    late0 = sum(sh.node.stats.late_steps for sh in shells)
     engagements0 = sum(sh.node.stats.engagements for sh in shells)
     sitl0, cpu0, wall0 = child_cpu_s(loop.sitl.pid), time.process_time(), time.monotonic()
     loop.run_for(seconds)
@@ -300,10 +302,16 @@ def measure(loop: Loop, samples: list, seconds: float) -> dict:
     sitl_cpu = child_cpu_s(loop.sitl.pid) - sitl0
     loop.window = None
     sent = sum(sh.node.stats.setpoints_sent for sh in shells) - sent0
+    steps = sum(sh.node.stats.control_steps for sh in shells) - steps0
+    late = sum(sh.node.stats.late_steps for sh in shells) - late0
     fifth = max(1, len(shells) // 5)
     first = [x for lst in win.by_position[:fifth] for x in lst]
     last = [x for lst in win.by_position[-fifth:] for x in lst]
     return {"nodes": len(shells), "wall_s": wall, "setpoints": sent,
+            # every_setpoint's percentiles at top level, for a script checking the figures (issue 13);
+            # late_fraction: control steps taken > 3/4 of a period after their grid instant
+            **{k: v for k, v in percentiles(win.every).items() if k != "max_ms"},
+            "late_fraction": late / steps if steps else math.nan,
             "setpoint_hz_per_node": sent / wall / len(shells), "wakeups_per_s": win.wakeups / wall,
             "new_pose": {"samples": len(samples), "share": len(samples) / sent if sent else math.nan,
                          **percentiles(samples),

@@ -1,6 +1,6 @@
 """Cost of one control step, and the in-process simulation's speed.
 
-    python3 bench/step.py [--repeat N]
+    python3 bench/step.py [--repeat N] [--duration S] [--json FILE]
 
 Prints microseconds per controller step (2D and 3D, each law variant), the
 cost of the pieces around it (target estimate, vehicle model), and simulated
@@ -68,13 +68,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--duration", type=float, default=900.0)
+    ap.add_argument("--json", metavar="FILE", help="also write step_2d_us, step_3d_us (the observer law), "
+                                                   "sim_single_x (paper-dob3) and sim_batch_x to FILE")
     args = ap.parse_args()
 
     print("control step per vehicle (best of %d, microseconds)" % args.repeat)
     print(f"  {'law':10s} {'2D':>8s} {'3D':>8s}")
+    steps_us = {}
     for variant in ("nominal", "sliding", "observer"):
-        print(f"  {variant:10s} {controller_step_us(2, variant, args.repeat):8.1f} "
-              f"{controller_step_us(3, variant, args.repeat):8.1f}")
+        steps_us[variant] = (controller_step_us(2, variant, args.repeat), controller_step_us(3, variant, args.repeat))
+        print(f"  {variant:10s} {steps_us[variant][0]:8.1f} {steps_us[variant][1]:8.1f}")
 
     est = TargetEstimator()
     rng = np.random.default_rng(0)
@@ -89,6 +92,7 @@ def main() -> None:
     print(f"  vehicle model, one 0.1 s step:                       {t_model:.1f} us")
 
     print(f"\nin-process simulation, {args.duration:.0f} s simulated (best of 3)")
+    speed_x = {}
     for name in ("paper-exp1", "paper-dob3"):
         sc = load_scenario(name).with_overrides(duration_s=args.duration)
         walls = []
@@ -96,8 +100,20 @@ def main() -> None:
             walls.append(simulate(sc).wall_s)
         w = min(walls)
         steps = len(sc.vehicles) * sc.duration_s * sc.control_rate_hz
+        speed_x[name] = sc.duration_s / w
         print(f"  {name:11s} {len(sc.vehicles)} vehicles: {w:6.2f} s wall, {sc.duration_s / w:6.0f}x real time, "
               f"{w / steps * 1e6:5.1f} us per vehicle-step all in (spread {statistics.pstdev(walls):.2f} s)")
+    if args.json:
+        import json
+        import platform
+
+        with open(args.json, "w") as fh:      # sim_batch_x: no batch mode yet (issue 13), so null
+            json.dump({"step_2d_us": steps_us["observer"][0], "step_3d_us": steps_us["observer"][1],
+                       "steps_us": {k: {"2d": a, "3d": b} for k, (a, b) in steps_us.items()},
+                       "sim_single_x": speed_x["paper-dob3"], "sim_x": speed_x, "sim_batch_x": None,
+                       "python": platform.python_version(), "machine": platform.machine(),
+                       "cores": os.cpu_count()}, fh, indent=2)
+        print(f"written to {args.json}")
 
 
 if __name__ == "__main__":

@@ -123,3 +123,4 @@ def test_the_latency_benchmark_runs_the_node_loop_end_to_end():
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         (result,) = json.loads(Path(f"{tmp}/latency.json").read_text())["results"]
     assert result["nodes"] == 1 and result["setpoints"] > 0
+    assert result["p50_ms"] <= result["p99_ms"] and 0.0 <= result["late_fraction"] <= 1.0   # the script-checkable keys
