@@ -65,3 +65,20 @@ class Procs:
             if p.stdout is not None:
                 p.stdout.close()
         return False
+
+
+def processes_mentioning(marker: str) -> list:
+    """(pid, command line) of the processes whose command line mentions ``marker`` (a test's
+    directory), this one excepted: what a test started and has not stopped."""
+    import os
+    from pathlib import Path
+    found = []
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if marker in cmd and int(pid) != os.getpid():
+                found.append((int(pid), cmd))
+    return found

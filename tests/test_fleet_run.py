@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from .procs import processes_mentioning
+
 DURATION = 240.0
 
 
@@ -44,18 +46,7 @@ def _fleet(tmp_path):
     return p
 
 
-def _ours(marker: str) -> list:
-    """(pid, command line) of the processes whose command line mentions ``marker`` (this test's directory)."""
-    found = []
-    for pid in os.listdir("/proc"):
-        if pid.isdigit():
-            try:
-                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if marker in cmd and int(pid) != os.getpid():
-                found.append((int(pid), cmd))
-    return found
+_ours = processes_mentioning
 
 
 def _fleet_cli(*args, timeout):

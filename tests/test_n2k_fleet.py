@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from .procs import processes_mentioning
 from .test_nmea2000 import NETNS_SETUP, _netns_unavailable
 
 REPO = Path(__file__).resolve().parent.parent
@@ -40,18 +41,7 @@ def _fleet(tmp_path: Path, interface: str, channel: str) -> Path:
     return p
 
 
-def _ours(marker: str) -> list:
-    """(pid, command line) of the processes whose command line mentions ``marker`` (this test's directory)."""
-    found = []
-    for pid in os.listdir("/proc"):
-        if pid.isdigit():
-            try:
-                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if marker in cmd and int(pid) != os.getpid():
-                found.append((int(pid), cmd))
-    return found
+_ours = processes_mentioning
 
 
 def _env() -> dict:
