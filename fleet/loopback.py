@@ -2,7 +2,7 @@
 MAVLink hub the nodes share (the part mavlink-router plays in the field).
 
 :func:`sitl_endpoints` builds, from the fleet file's one schema, a SITL vehicle
-per ``[[vehicles]]`` entry (its start pose, frame, vehicle model and the
+per ``[[vehicles]]`` entry (its start pose, frame, vehicle model, navigation errors and the
 scenario's current, with the fleet origin as home) and the target (its model,
 fix period, noise, loss and ``reports``), each on its own UDP port. It is the one way to run
 a SITL from a file (``mpf-fleet sitl FLEET.toml``): ``sitl/`` parses no file of
@@ -47,12 +47,15 @@ def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", o
         raise ConfigError("dim = 3: the SITL vehicle is a planar Rover/Boat")
     home = geodetic_origin(scn)
     eps = []
+    # the navigation errors' seeds are the simulation's (fleet.sim._Fleet.start): child 3 of the seed, one per vehicle
+    nav_seeds = np.random.SeedSequence(scn.seed, spawn_key=(3,)).spawn(len(scn.vehicles))
     for k, v in enumerate(scn.vehicles):           # (ids 1..255: the fleet file's load checked them)
         veh = RoverVehicle(sysid=v.id, home=home, start=StartPose(v.start_pos_ned_m[0], v.start_pos_ned_m[1],
                                                                   v.start_yaw_rad),
                            vehicle=v.model, current=scn.current,
                            params=Params({"FRAME_CLASS": FRAME_CLASS[v.frame]}),
-                           rng=np.random.default_rng(scn.seed * 1000 + v.id))
+                           rng=np.random.default_rng(scn.seed * 1000 + v.id),
+                           navigation=v.navigation, nav_rng=np.random.default_rng(nav_seeds[k]))
         eps.append(Endpoint(veh, v.id, 0 if base_port == 0 else base_port + k, bind, outs, key))
     f = scn.fixes
     tgt = TargetBroadcaster(scn.target_link.sysid, home, scn.target, period_s=f.period_s, pos_noise_m=f.pos_noise_m,

@@ -35,9 +35,11 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
                     min_separation_m, telemetry_timeout_s, ...), for every node
     [environment]   current = {type = "constant", speed_ms = 0.25, direction_deg = 45}
                     rate_disturbance_rads = 0.0
+    [navigation]    the vehicles' own navigation errors (sitl.navigation.NavConfig): pos_sigma_m,
+                    drift_sigma_m, drift_tau_s, heading_sigma_deg, delay_s, rate_hz; none by default
     [[vehicles]]    id (= its MAVLink system id), start = {north_m, east_m, down_m, yaw_deg},
                     path = {type = ...}, gamma0_m, controller = {...overrides},
-                    vehicle_model = {...overrides}, connection = "sitl" | a pymavlink string,
+                    vehicle_model = {...overrides}, navigation = {...overrides}, connection = "sitl" | a pymavlink string,
                     profile = "auto" | "ardupilot_rover" | "ardusub" | "px4_rover",
                     frame = "boat" | "rover" (the SITL vehicle's FRAME_CLASS)
 
@@ -76,6 +78,7 @@ from mpf_outer.fleetfile import (
 from sitl.environment import current_from_config
 from sitl.boat import vehicle_config_from_mapping
 from sitl.model import VehicleConfig
+from sitl.navigation import NavConfig, nav_config_from_mapping
 from sitl.target import target_from_config
 from sitl.target_link import REPORTS, VELOCITY_NOISE_MS, YAW_RATE_NOISE_DPS, ReportSpec
 
@@ -162,6 +165,7 @@ class VehicleSpec(NodeVehicle):
     start_yaw_rad: float = 0.0
     model: VehicleConfig = None
     frame: str = "boat"           # the SITL vehicle's: "boat" (FRAME_CLASS 2) or "rover" (1)
+    navigation: NavConfig | None = None   # its own navigation's errors (None: it knows the truth)
 
 
 @dataclass(frozen=True)
@@ -206,6 +210,10 @@ class Scenario:
             d.setdefault("target_fixes", {}).update(pos_noise_m=0.0, heading_noise_deg=0.0, loss=0.0,
                                                     velocity_noise_ms=0.0, yaw_rate_noise_dps=0.0)
             d.setdefault("communication", {}).update(loss=0.0)
+            quiet = dict(pos_sigma_m=0.0, drift_sigma_m=0.0, heading_sigma_deg=0.0)   # its delay stays
+            for nav in [d.get("navigation")] + [v.get("navigation") for v in d.get("vehicles", [])]:
+                if isinstance(nav, dict) and nav:
+                    nav.update(quiet)
             d["name"] = d.get("name", self.name) + "+noise-free"
         return scenario_from_dict(d)
 
@@ -243,9 +251,23 @@ def _vehicle_model(v: dict, base: dict, where: str, dim: int) -> VehicleConfig:
     return vehicle_config_from_mapping(spec, where=f"{where}.vehicle_model" if over else "vehicle_model")
 
 
+def _navigation(v: dict, base: dict, where: str, dim: int) -> NavConfig | None:
+    """A vehicle's navigation errors: ``[navigation]`` with its own ``navigation = {...}`` over it
+    (named as the vehicle's table when it has one); None for perfect navigation."""
+    over = table(v, "navigation", f"{where}.")
+    spec = deep_merge(base, over)
+    cfg = nav_config_from_mapping(spec, where=f"{where}.navigation" if over else "navigation")
+    if cfg is not None and dim != 2:
+        raise ConfigError(f"{where + '.' if over else ''}navigation: the navigation error model is planar "
+                          "(dim = 2); a 3D vehicle's navigation is the truth here")
+    return cfg
+
+
 def _vehicles(d: dict, nodes: FleetNodes) -> tuple:
     """Each vehicle: its node's part, and where it starts and what boat it is in the simulation."""
     base_model = table(d, "vehicle_model")
+    base_nav = table(d, "navigation")
+    nav_config_from_mapping(base_nav)                # a bad [navigation] named as itself, once
     same_dim(base_model, nodes.dim, "vehicle_model")
     if base_model.get("type", "lag") == "lag":
         check_keys(VehicleConfig, {k: v for k, v in base_model.items() if k != "type"}, where="vehicle_model")
@@ -259,7 +281,8 @@ def _vehicles(d: dict, nodes: FleetNodes) -> tuple:
         if "name" in v and (not isinstance(v["name"], str) or not v["name"]):
             raise ConfigError(f"{where}.name: expected a non-empty string, got {v['name']!r}")
         out.append(VehicleSpec(**vars(nv), start_pos_ned_m=pos, start_yaw_rad=yaw,
-                               model=_vehicle_model(v, base_model, where, nodes.dim), frame=frame))
+                               model=_vehicle_model(v, base_model, where, nodes.dim), frame=frame,
+                               navigation=_navigation(v, base_nav, where, nodes.dim)))
     return tuple(out)
 
 

@@ -11,9 +11,12 @@ Timing (all derived from the scenario, none hard-coded):
 
 * physics at ``physics_rate_hz`` (vehicle model and target, sub-steps of the
   control period; commands held in between, as a real inner loop sees them);
-* control at ``control_rate_hz``: each vehicle's controller runs on the true
-  vehicle pose (the vehicles' own navigation is good) and on its *own*
-  estimate of the target, predicted to the control instant;
+* control at ``control_rate_hz``: each vehicle's controller runs on its own
+  navigation's pose (the truth without ``[navigation]``; with it, the noisy,
+  drifting, late solution of ``sitl.navigation``, made every ``1/rate_hz``
+  s, the controller and its observer holding the newest one; the metrics
+  always use the truth) and on its *own* estimate of the target, predicted
+  to the control instant;
 * target fixes every ``target_fixes.period_s``, sampled from the true target
   with noise, each delivered to each vehicle after ``delay_s + U(0, jitter_s)``
   unless lost; the estimator gets the fix's own timestamp, and the fields the
@@ -48,6 +51,7 @@ from mpf_outer.errors import ConfigError
 from mpf_outer.estimator import TargetEstimator
 from mpf_outer.geometry import rotation
 from sitl import model as vm
+from sitl.navigation import Navigation
 from sitl.target_link import ESTIMATOR_KEYWORDS, reported_fix
 
 from .scenario import Scenario
@@ -142,7 +146,8 @@ class _Network:
 
     The random streams are split from ``SeedSequence(sc.seed)`` in a fixed order: the fixes'
     noise, then one per fix link, then two per edge (one each way); the reported fields' noise
-    is a third child of the seed, so a run that reports them has the pose-only run's poses."""
+    is a third child of the seed, so a run that reports them has the pose-only run's poses. The
+    vehicles' navigation errors are a fourth child (``_Fleet.start``), split one per vehicle."""
 
     def __init__(self, sc: Scenario):
         N = len(sc.vehicles)
@@ -222,10 +227,17 @@ class _Fleet:
     ctrls: list    # CmpfController
     ests: list     # TargetEstimator, each vehicle its own
     eps: list      # epsilon_m as arrays, for the true MPF error
+    navs: list = None    # sitl.navigation.Navigation, or None (the truth)
+    poses: list = None   # the newest navigation solution each controller holds
 
     @classmethod
     def start(cls, sc: Scenario) -> "_Fleet":
+        # the fourth child of the scenario's SeedSequence (the first three are _Network's), one per vehicle
+        nav_seeds = np.random.SeedSequence(sc.seed, spawn_key=(3,)).spawn(len(sc.vehicles))
         return cls(
+            navs=[None if v.navigation is None else Navigation(v.navigation, np.random.default_rng(s))
+                  for v, s in zip(sc.vehicles, nav_seeds)],
+            poses=[None] * len(sc.vehicles),
             states=[vm.VehicleState.start(sc.dim, np.array(v.start_pos_ned_m), v.start_yaw_rad)
                     for v in sc.vehicles],
             ctrls=[CmpfController(v.controller, v.path, gamma0=v.gamma0_m, vehicle_id=v.id) for v in sc.vehicles],
@@ -294,13 +306,28 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult,
             target_in = TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
             tr.target_vel_est_ned_ms[k, i] = est.vel_ned_ms
             tr.target_vel_err_ms[k, i] = math.hypot(*(est.vel_ned_ms - tgt.vel_ned_ms))
-        sp = ctrl.step(t, st.pos_ned_m, st.R, truth_in if true_target else target_in)
+        pos_nav, R_nav = _navigation(fleet, i, t, st, dim)
+        sp = ctrl.step(t, pos_nav, R_nav, truth_in if true_target else target_in)
         sps.append(sp)
         _count_setpoint(res, sp, vehicle.controller.limits)
         p_path = vehicle.path.position(ctrl.gamma)
         e_true = law.mpf_error(st.pos_ned_m, st.R, fleet.eps[i], law.desired_position(p_t_true, R_t_true, p_path))
         _record_vehicle(tr, k, i, st, ctrl.gamma, sp, math.sqrt(float(e_true @ e_true)))
     return sps, ests
+
+
+def _navigation(fleet: _Fleet, i: int, t: float, st, dim: int):
+    """Vehicle ``i``'s pose as its controller sees it at ``t``: the truth, or (with ``[navigation]``)
+    the newest solution of its navigation, which records the truth at every control instant and makes
+    a solution every ``1 / rate_hz`` s."""
+    nav = fleet.navs[i]
+    if nav is None:
+        return st.pos_ned_m, st.R
+    nav.record(t, st.pos_ned_m, st.yaw_rad)
+    held = fleet.poses[i]
+    if held is None or t >= held.t + 1.0 / nav.cfg.rate_hz - 1e-9:
+        held = fleet.poses[i] = nav.solution(t)
+    return held.pos_ned_m, rotation(held.yaw_rad, dim)
 
 
 def _physics(sc: Scenario, fleet: _Fleet, tgt, sps: list, t: float, sub: int, dt_p: float, rate_dist):

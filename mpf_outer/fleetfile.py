@@ -59,11 +59,11 @@ BUILTIN = ("paper-exp1", "paper-exp2", "paper-exp3", "paper-dob3",
 TOP_KEYS = {                     # every top-level key of a fleet file (the simulation's are fleet.scenario's)
     "name", "description", "extends", "duration_s", "seed", "control_rate_hz", "physics_rate_hz",
     "transient_s", "dim", "origin", "target", "target_fixes", "estimator", "controller",
-    "vehicle_model", "communication", "environment", "vehicles", "node", "speedup",
+    "vehicle_model", "communication", "environment", "vehicles", "node", "speedup", "navigation",
 }
 TARGET_LINK_KEYS = {"sysid", "connection", "source", "n2k_interface", "n2k_channel"}
 VEHICLE_KEYS = {"id", "path", "gamma0_m", "controller", "connection", "profile"}
-SIM_VEHICLE_KEYS = {"start", "vehicle_model", "name", "frame"}  # read by fleet.scenario
+SIM_VEHICLE_KEYS = {"start", "vehicle_model", "name", "frame", "navigation"}  # read by fleet.scenario
 ORIGIN_KEYS = ("lat_deg", "lon_deg", "alt_m")
 NODE_FLEET_KEYS = {"vehicle_sysid", "target_sysid", "origin", "neighbours", "fleet_sysids", "profile",
                    "control_rate_hz", "neighbour_period_s"}    # set from the rest of the fleet file

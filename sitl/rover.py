@@ -57,6 +57,7 @@ from . import boat
 from . import model as vm
 from .environment import ConstantCurrent, NoCurrent
 from .geodesy import LocalGeodetic
+from .navigation import NavConfig, Navigation
 from .params import SR0_GROUPS, Params
 
 # Rover's Mode::Number
@@ -182,6 +183,9 @@ class RoverVehicle:
     params: Params = None
     rng: np.random.Generator = None
     log: list = None                 # when a list, (t, speed, yaw_rate, cmd_speed, cmd_rate) rows are appended
+    navigation: NavConfig | None = None   # its navigation's errors (sitl.navigation); None: the truth
+    nav_rng: np.random.Generator = None   # their generator (default: seeded from the sysid)
+    yaw_disturbance: object = None        # ``yaw_rate(t, pos)`` added to the yaw rate (waves), or None
 
     def __post_init__(self):
         if self.params is None:
@@ -207,6 +211,11 @@ class RoverVehicle:
         self._gcs_seen_t = None
         self._boot_t = 0.0                  # simulation time the autopilot (last) booted
         self.reboots = 0
+        self._nav = None
+        if self.navigation is not None:
+            rng = self.nav_rng if self.nav_rng is not None else np.random.default_rng((self.sysid, 3))
+            self._nav = Navigation(self.navigation, rng)
+            self._record_truth()
 
     @property
     def boot_s(self) -> float:
@@ -279,8 +288,11 @@ class RoverVehicle:
             speed, rate = (0.0, 0.0) if self.rebooting else self._actuator_command()
             self._cmd = (speed, rate)
             cur = self.current.velocity_ned(self.t, self.state.pos_ned_m)
-            self.state = vm.step(self.state, self.model, speed, rate, h, current_ned_ms=cur)
+            yd = None if self.yaw_disturbance is None else self.yaw_disturbance.yaw_rate(self.t, self.state.pos_ned_m)
+            self.state = vm.step(self.state, self.model, speed, rate, h, current_ned_ms=cur, rate_disturbance_rads=yd)
             self.t += h
+            if self._nav is not None:
+                self._record_truth()
             if self.log is not None:
                 self.log.append((self.t, self.state.speed_ms, float(self.state.rates_rads[0]), speed, rate))
             if self.rebooting:
@@ -672,12 +684,25 @@ class RoverVehicle:
         return self._geo.geodetic(north, east)
 
     def _reported_ned(self):
-        p = self.state.pos_ned_m
+        p = self.state.pos_ned_m if self._nav is None else self._nav.solution(self.t).pos_ned_m
         sigma = self.params["SIM_GPS_NOISE"]
         if sigma > 0.0:
             n = self.rng.normal(0.0, sigma, 2)
             return float(p[0] + n[0]), float(p[1] + n[1])
         return float(p[0]), float(p[1])
+
+    def _record_truth(self) -> None:
+        """The truth the navigation reports late: position, yaw, and ground velocity and yaw rate with it."""
+        vn, ve = self._ground_velocity()
+        self._nav.record(self.t, self.state.pos_ned_m, self.state.yaw_rad, (vn, ve, float(self.state.rates_rads[0])))
+
+    def _pose(self):
+        """``(yaw, yaw_rate, (vn, ve))`` as the telemetry reports them now: the truth, or the navigation's
+        solution of this instant (every message of one instant the same solution)."""
+        if self._nav is None:
+            return wrap_pi(self.state.yaw_rad), float(self.state.rates_rads[0]), self._ground_velocity()
+        sol = self._nav.solution(self.t)
+        return sol.yaw_rad, float(sol.extra[2]), (float(sol.extra[0]), float(sol.extra[1]))
 
     def _ground_velocity(self):
         s = self.state
@@ -689,7 +714,6 @@ class RoverVehicle:
     def _message(self, mid: int):
         t_ms = int(self.boot_s * 1000) & 0xFFFFFFFF
         s = self.state
-        yaw = wrap_pi(s.yaw_rad)
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat()
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
@@ -706,9 +730,9 @@ class RoverVehicle:
             return self._gps_global_origin() if self.has_origin else None
         if mid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
             return M.MAVLink_system_time_message(int((UNIX_EPOCH_AT_BOOT_S + self.t) * 1e6), t_ms)
+        yaw, yaw_rate, (vn, ve) = self._pose()     # (the navigation's solution only for what reports it)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
-            return M.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, float(s.rates_rads[0]))
-        vn, ve = self._ground_velocity()
+            return M.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, yaw_rate)
         gs = math.hypot(vn, ve)
         if mid == M.MAVLINK_MSG_ID_VFR_HUD:
             return M.MAVLink_vfr_hud_message(s.speed_ms, gs, int(math.degrees(yaw) % 360),
