@@ -3,7 +3,7 @@ MAVLink hub the nodes share (the part mavlink-router plays in the field).
 
 :func:`sitl_endpoints` builds, from the fleet file's one schema, a SITL vehicle
 per ``[[vehicles]]`` entry (its start pose, frame, vehicle model, navigation errors and the
-scenario's current, with the fleet origin as home) and the target (its model,
+scenario's current, waves and turbulence, with the fleet origin as home) and the target (its model,
 fix period, noise, loss and ``reports``), each on its own UDP port. It is the one way to run
 a SITL from a file (``mpf-fleet sitl FLEET.toml``): ``sitl/`` parses no file of
 its own, and the fleet file's tables are read by ``fleet.scenario`` with the
@@ -24,6 +24,7 @@ import socket
 import numpy as np
 
 from mpf_outer.errors import ConfigError
+from sitl.environment import SumCurrent
 from sitl.params import Params
 from sitl.rover import RoverVehicle, StartPose
 from sitl.server import Endpoint
@@ -49,10 +50,12 @@ def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", o
     eps = []
     # the navigation errors' seeds are the simulation's (fleet.sim._Fleet.start): child 3 of the seed, one per vehicle
     nav_seeds = np.random.SeedSequence(scn.seed, spawn_key=(3,)).spawn(len(scn.vehicles))
+    # the waves and turbulence (sitl.sea) as the simulation applies them: on the current and the yaw rate
+    current = scn.current if scn.sea is None else SumCurrent((scn.current, scn.sea))
     for k, v in enumerate(scn.vehicles):           # (ids 1..255: the fleet file's load checked them)
         veh = RoverVehicle(sysid=v.id, home=home, start=StartPose(v.start_pos_ned_m[0], v.start_pos_ned_m[1],
                                                                   v.start_yaw_rad),
-                           vehicle=v.model, current=scn.current,
+                           vehicle=v.model, current=current, yaw_disturbance=scn.sea,
                            params=Params({"FRAME_CLASS": FRAME_CLASS[v.frame]}),
                            rng=np.random.default_rng(scn.seed * 1000 + v.id),
                            navigation=v.navigation, nav_rng=np.random.default_rng(nav_seeds[k]))

@@ -35,6 +35,9 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
                     min_separation_m, telemetry_timeout_s, ...), for every node
     [environment]   current = {type = "constant", speed_ms = 0.25, direction_deg = 45}
                     rate_disturbance_rads = 0.0
+                    waves = {hs_m = 0.5, tp_s = 4.0, direction_deg = 0, gamma = 3.3, draft_m, yaw_per_slope}
+                    turbulence = {sigma_ms = 0.05, tau_s = 30.0} (sitl.sea: JONSWAP waves, a
+                    Gauss-Markov fluctuation of the current; seeded from the scenario's seed)
     [navigation]    the vehicles' own navigation errors (sitl.navigation.NavConfig): pos_sigma_m,
                     drift_sigma_m, drift_tau_s, heading_sigma_deg, delay_s, rate_hz; none by default
     [[vehicles]]    id (= its MAVLink system id), start = {north_m, east_m, down_m, yaw_deg},
@@ -76,6 +79,7 @@ from mpf_outer.fleetfile import (
     table,
 )
 from sitl.environment import current_from_config
+from sitl.sea import sea_from_config
 from sitl.boat import vehicle_config_from_mapping
 from sitl.model import VehicleConfig
 from sitl.navigation import NavConfig, nav_config_from_mapping
@@ -194,6 +198,7 @@ class Scenario:
     vehicles: tuple
     source: dict  # the merged TOML, for the record
     nodes: FleetNodes = None    # the nodes' part (mpf_outer.fleetfile), which the fields above repeat
+    sea: Any = None             # sitl.sea.Sea (waves, turbulence) on top of the current, or None
 
     def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None,
                        noise_free: bool = False, patch: dict | None = None) -> "Scenario":
@@ -286,14 +291,17 @@ def _vehicles(d: dict, nodes: FleetNodes) -> tuple:
     return tuple(out)
 
 
-def _environment(d: dict) -> tuple:
+def _environment(d: dict, seed: int) -> tuple:
+    """The current (its table and field), the constant rate disturbance, and the sea (waves and
+    turbulence, drawn from ``seed``; None without them)."""
     env = table(d, "environment")
-    bad = set(env) - {"current", "rate_disturbance_rads"}
+    bad = set(env) - {"current", "rate_disturbance_rads", "waves", "turbulence"}
     if bad:
-        raise ConfigError(f"environment.{sorted(bad)[0]}: unknown key; known: current, rate_disturbance_rads")
+        raise ConfigError(f"environment.{sorted(bad)[0]}: unknown key; known: current, rate_disturbance_rads, "
+                          "waves, turbulence")
     current_spec = dict(table(env, "current", "environment.") if "current" in env else {"type": "none"})
     return (current_spec, current_from_config(current_spec, where="environment.current"),
-            number(env, "rate_disturbance_rads", 0.0, "environment."))
+            number(env, "rate_disturbance_rads", 0.0, "environment."), sea_from_config(env, seed))
 
 
 def _timing(d: dict, control_rate_hz: float) -> dict:
@@ -341,9 +349,10 @@ def scenario_from_dict(d: dict) -> Scenario:
         raise ConfigError(f"description: expected a string, got {description!r}")
     target_spec, target = _target_model(d, nodes.origin_lla)
     fixes, communication = _links(d, nodes)
-    current_spec, current, rate_dist = _environment(d)
+    timing = _timing(d, nodes.control_rate_hz)
+    current_spec, current, rate_dist, sea = _environment(d, timing["seed"])
     return Scenario(
-        name=nodes.name, description=description, **_timing(d, nodes.control_rate_hz),
+        name=nodes.name, description=description, **timing, sea=sea,
         control_rate_hz=nodes.control_rate_hz, dim=nodes.dim, origin=nodes.origin, target=target,
         target_spec=target_spec, fixes=fixes, estimator=nodes.estimator, communication=communication,
         target_link=nodes.target_link, mesh_connection=nodes.mesh_connection, node=nodes.node,

@@ -339,8 +339,12 @@ def _physics(sc: Scenario, fleet: _Fleet, tgt, sps: list, t: float, sub: int, dt
         for i in range(len(states)):
             st = states[i]
             cur = sc.current.velocity_ned(tp, st.pos_ned_m)
+            rd = rate_dist
+            if sc.sea is not None:     # waves and turbulence: through the same two disturbances of eq. (1)
+                cur = cur + sc.sea.velocity_ned(tp, st.pos_ned_m)
+                rd = _with_yaw_rate(rd, sc.sea.yaw_rate(tp, st.pos_ned_m), sc.dim)
             states[i] = vm.step(st, sc.vehicles[i].model, sps[i].speed_ms, sps[i].rates_rads, dt_p,
-                                current_ned_ms=cur, rate_disturbance_rads=rate_dist)
+                                current_ned_ms=cur, rate_disturbance_rads=rd)
         tgt = sc.target.step(tgt, dt_p)
     return tgt
 
@@ -350,6 +354,14 @@ def _rate_disturbance(sc: Scenario):
     if sc.rate_disturbance_rads == 0.0:
         return None
     return sc.rate_disturbance_rads if sc.dim == 2 else np.array([0.0, 0.0, sc.rate_disturbance_rads])
+
+
+def _with_yaw_rate(rate_dist, yaw_rate_rads: float, dim: int):
+    """The scenario's rate disturbance (None, a float, or (p, q, r)) plus a yaw rate (the waves')."""
+    if dim == 2:
+        return (rate_dist or 0.0) + yaw_rate_rads
+    base = np.zeros(3) if rate_dist is None else np.asarray(rate_dist, float)
+    return base + np.array([0.0, 0.0, yaw_rate_rads])
 
 
 def _fused_keywords(sc: Scenario) -> frozenset:
