@@ -8,7 +8,9 @@ The pose a real small surface vehicle reports is not the truth. Its GNSS(/INS) s
 ``b`` a first-order Gauss-Markov drift per horizontal axis (stationary standard deviation
 ``drift_sigma_m``, correlation time ``drift_tau_s``; exact discretisation for any solution
 interval, so the SITL's uneven message instants and the simulation's control instants see the same
-process), ``w`` the receiver's own white noise. The heading gets white noise ``heading_sigma_deg``.
+process), ``w`` the white noise left in the solution. The heading error is the same in one
+dimension: white ``heading_sigma_deg`` plus a Gauss-Markov bias ``heading_drift_sigma_deg`` over
+``heading_drift_tau_s`` (an AHRS's magnetometer and gyro-bias error wanders; it does not jump).
 And the solution is late: the pose reported at ``t`` is the truth at ``t - delay_s`` (a navigation
 filter's latency plus the autopilot's telemetry pipeline), with the errors of the solution made at
 ``t``.
@@ -18,7 +20,9 @@ product): a standard single-frequency GNSS receiver (u-blox M8/F9 class, SBAS) g
 i.e. ~1-1.5 m 1-sigma per axis, most of it slow multipath/ionosphere drift correlated over tens of
 seconds to minutes, plus a few decimetres of white noise per fix; the heading of a small USV or a
 LAUV-class vehicle's AHRS/INS is good to 0.5-1 deg; an ArduPilot EKF3 and its telemetry add on the
-order of 0.1-0.3 s. The default of every value is 0 (perfect navigation): a fleet file without
+order of 0.1-0.3 s. A navigation filter fusing GNSS with an IMU passes the receiver's slow drift
+through whole but smooths its per-fix white noise to centimetres at its output rate; raw white
+noise of decimetres at 10 Hz on the controller's input would be a vehicle with no filter. The default of every value is 0 (perfect navigation): a fleet file without
 ``[navigation]`` runs as before.
 """
 
@@ -46,6 +50,8 @@ class NavConfig:
     drift_sigma_m: float = 0.0      # Gauss-Markov, stationary 1-sigma per horizontal axis
     drift_tau_s: float = 60.0       # its correlation time
     heading_sigma_deg: float = 0.0  # white
+    heading_drift_sigma_deg: float = 0.0   # Gauss-Markov bias, stationary 1-sigma
+    heading_drift_tau_s: float = 120.0     # its correlation time
     delay_s: float = 0.0            # the solution's age when it is reported
     rate_hz: float = 10.0           # solutions per second (simulation)
 
@@ -54,8 +60,8 @@ class NavConfig:
 
     @property
     def is_perfect(self) -> bool:
-        return self.pos_sigma_m == 0.0 and self.drift_sigma_m == 0.0 and self.heading_sigma_deg == 0.0 \
-            and self.delay_s == 0.0
+        return not (self.pos_sigma_m or self.drift_sigma_m or self.heading_sigma_deg
+                    or self.heading_drift_sigma_deg or self.delay_s)
 
 
 def _check(c: NavConfig, where: str) -> None:
@@ -63,8 +69,9 @@ def _check(c: NavConfig, where: str) -> None:
         v = getattr(c, f.name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0.0:
             raise ConfigError(f"{where}.{f.name}: must be a finite number >= 0, got {v!r}")
-    if c.drift_tau_s <= 0.0:
-        raise ConfigError(f"{where}.drift_tau_s: must be > 0 (the drift's correlation time), got {c.drift_tau_s!r}")
+    for name in ("drift_tau_s", "heading_drift_tau_s"):
+        if getattr(c, name) <= 0.0:
+            raise ConfigError(f"{where}.{name}: must be > 0 (the drift's correlation time), got {getattr(c, name)!r}")
     if c.rate_hz <= 0.0:
         raise ConfigError(f"{where}.rate_hz: must be > 0 (navigation solutions per second), got {c.rate_hz!r}")
     if c.delay_s > 10.0:
@@ -102,6 +109,12 @@ class NavSolution:
     extra: np.ndarray
 
 
+def _gauss_markov(b, dt: float, tau_s: float, sigma: float, n):
+    """One exact step of ``db/dt = -b / tau + w`` of stationary spread ``sigma``: ``phi b + sqrt(1 - phi^2) sigma n``."""
+    phi = math.exp(-dt / tau_s)
+    return phi * b + math.sqrt(max(0.0, 1.0 - phi * phi)) * sigma * n
+
+
 class Navigation:
     """One vehicle's navigation: fed the truth as it happens (:meth:`record`), asked for the solution
     at an instant (:meth:`solution`); its errors from its own generator, so a run is deterministic for
@@ -113,6 +126,7 @@ class Navigation:
         self.rng = rng
         self._hist: deque = deque()        # (t, flat truth: pos..., yaw unwrapped, extra...)
         self._drift = None                 # b, drawn from its stationary law at the first solution
+        self._yaw_drift = 0.0
         self._last: NavSolution | None = None
         self._dim = 2
 
@@ -145,17 +159,22 @@ class Navigation:
         return h[0][1]  # pragma: no cover
 
     def _errors(self, t: float) -> tuple[np.ndarray, float]:
-        """The position and heading error of the solution made at ``t`` (the drift advanced to ``t``)."""
+        """The position and heading error of the solution made at ``t`` (the drifts advanced to ``t``)."""
         c, rng = self.cfg, self.rng
+        hd_sigma = math.radians(c.heading_drift_sigma_deg)
         if self._drift is None:
             self._drift = c.drift_sigma_m * rng.normal(size=2)
+            if hd_sigma:
+                self._yaw_drift = hd_sigma * rng.normal()
         elif self._last is not None:
-            phi = math.exp(-(t - self._last.t) / c.drift_tau_s)
-            self._drift = phi * self._drift + math.sqrt(max(0.0, 1.0 - phi * phi)) * c.drift_sigma_m * rng.normal(size=2)
+            dt = t - self._last.t
+            self._drift = _gauss_markov(self._drift, dt, c.drift_tau_s, c.drift_sigma_m, rng.normal(size=2))
+            if hd_sigma:
+                self._yaw_drift = float(_gauss_markov(self._yaw_drift, dt, c.heading_drift_tau_s, hd_sigma, rng.normal()))
         white = c.pos_sigma_m * rng.normal(size=2)
         e = np.zeros(self._dim)
         e[:2] = self._drift + white
-        return e, math.radians(c.heading_sigma_deg) * rng.normal()
+        return e, self._yaw_drift + math.radians(c.heading_sigma_deg) * rng.normal()
 
     def solution(self, t: float) -> NavSolution:
         """The solution at ``t``: the truth at ``t - delay_s`` plus the errors made at ``t``."""

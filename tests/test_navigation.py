@@ -147,3 +147,18 @@ def test_controllers_see_the_navigation_the_metrics_the_truth():
     assert m1["vehicles"] == m2["vehicles"]
     worst = max(v["mpf_error_p95_m"] for v in m1["vehicles"].values())
     assert worst > max(v["mpf_error_p95_m"] for v in base["vehicles"].values()) + 0.5
+
+
+def test_heading_drift_is_a_gauss_markov_bias_under_the_white_noise():
+    """Heading error = white (0.2 deg) + Gauss-Markov bias (1 deg over 30 s): the bias's spread from the
+    lag-1..50 autocovariance, its correlation time from their decay, and the white part from lag 0."""
+    cfg = NavConfig(heading_sigma_deg=0.2, heading_drift_sigma_deg=1.0, heading_drift_tau_s=30.0)
+    dt = 0.5
+    e = np.degrees(_errors(cfg, 80_000, dt)[:, 2])
+    e = e - e.mean()
+    lags = np.arange(1, 50)
+    c = np.array([np.mean(e[:-L] * e[L:]) for L in lags])
+    slope, intercept = np.polyfit(lags * dt, np.log(c), 1)
+    assert -1.0 / slope == pytest.approx(30.0, rel=0.2)
+    assert math.exp(intercept / 2.0) == pytest.approx(1.0, rel=0.1)
+    assert math.sqrt(float(np.mean(e * e)) - math.exp(intercept)) == pytest.approx(0.2, rel=0.3)
