@@ -143,8 +143,8 @@ def cmd_paper(args) -> int:
     def progress(done, total):
         print(f"\r  {done}/{total} runs", end="", file=sys.stderr, flush=True)
 
-    runs = paper.run_matrix(seeds=range(1, args.seeds + 1), duration_s=args.duration, workers=args.workers,
-                            progress=progress)
+    runs = paper.run_matrix(paper.SEA if args.sea else paper.ALL, seeds=range(1, args.seeds + 1),
+                            duration_s=args.duration, workers=args.workers, progress=progress)
     print(file=sys.stderr)
     summary = {name: paper.summarise(r) for name, r in runs.items()}
     print(paper.table(summary))
@@ -620,6 +620,9 @@ def _simulation_commands(sub) -> None:
     pp.add_argument("--duration", type=_positive_float, default=900.0, metavar="S")
     pp.add_argument("--workers", type=_seed, default=2, help="processes (default 2)")
     pp.add_argument("--json", metavar="FILE")
+    pp.add_argument("--sea", action="store_true",
+                    help="the sliding-mode and observer laws under waves, current turbulence and GNSS-class "
+                         "navigation instead (paper-exp2-sea, paper-dob3-sea)")
     pp.set_defaults(func=cmd_paper)
     sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
 

@@ -1,7 +1,7 @@
 """Reproduce the paper's experiments: every built-in scenario over many seeds,
 the medians, and the claims they must support.
 
-    mpf-fleet paper [--seeds 10] [--duration 900] [--workers 2] [--json FILE]
+    mpf-fleet paper [--seeds 10] [--duration 900] [--workers 2] [--json FILE] [--sea]
 
 The claims (section 4.2 of the paper, and our bounds, tighter than its field
 figures of MPF error < 3 m and path-variable error < 4 m):
@@ -13,6 +13,11 @@ figures of MPF error < 3 m and path-variable error < 4 m):
   path-variable disagreement p95 <= 2.0 m (paper-dob3), <= 3.0 m (paper-exp3);
 * the target estimator's velocity error RMS <= 0.05 m/s;
 * no setpoint is ever NaN or out of limits.
+
+With ``--sea``, the two laws of the chattering claim under a real sea and a real vehicle's own
+navigation instead (paper-exp2-sea, paper-dob3-sea; issue 12): the goal mpf_error_p95 <= 0.8 m
+(worst vehicle) and gamma_disagreement_p95 <= 1.0 m for paper-dob3-sea, and the chattering of the
+two laws compared as in calm water, whichever way it comes out.
 
 Statistics are medians over seeds; per-vehicle figures are the worst vehicle's
 median.
@@ -30,6 +35,7 @@ from .sim import simulate
 
 RANKED = ("paper-exp1", "paper-exp2", "paper-dob3")
 ALL = ("paper-exp1", "paper-exp2", "paper-dob3", "paper-exp3")
+SEA = ("paper-exp2-sea", "paper-dob3-sea")
 
 
 def _run_one(job) -> dict:
@@ -98,6 +104,13 @@ def claims(summary: dict) -> list[Claim]:
         tv = [s[n]["yaw_rate_total_variation_rads"] for n in RANKED[1:]]
         out.append(Claim("chattering (yaw-rate TV): sliding mode > observer",
                          " > ".join(f"{x:.4f}" for x in tv) + " rad/s/s", tv[0] > tv[1]))
+    if all(n in s for n in SEA):
+        tv = [s[n]["yaw_rate_total_variation_rads"] for n in SEA]
+        out.append(Claim("in the sea, chattering (yaw-rate TV): sliding mode > observer",
+                         " > ".join(f"{x:.4f}" for x in tv) + " rad/s/s", tv[0] > tv[1]))
+        p95, g = s[SEA[1]]["mpf_error_p95_worst_vehicle_m"], s[SEA[1]]["gamma_disagreement_p95_m"]
+        out.append(Claim(f"{SEA[1]}: mpf_error_p95 <= 0.8 m (worst vehicle)", f"{p95:.3f} m", p95 <= 0.8))
+        out.append(Claim(f"{SEA[1]}: gamma_disagreement_p95 <= 1.0 m", f"{g:.3f} m", g <= 1.0))
     for name, gd in (("paper-dob3", 2.0), ("paper-exp3", 3.0)):
         if name in s:
             p95 = s[name]["mpf_error_p95_worst_vehicle_m"]
@@ -112,13 +125,13 @@ def claims(summary: dict) -> list[Claim]:
 
 
 def table(summary: dict) -> str:
-    head = (f"{'scenario':11s} {'seeds':>5s} {'err rms':>8s} {'err p95':>8s} {'worst p95':>9s} "
+    head = (f"{'scenario':14s} {'seeds':>5s} {'err rms':>8s} {'err p95':>8s} {'worst p95':>9s} "
             f"{'yaw TV':>8s} {'sat %':>6s} {'gamma p95':>9s} {'v_t err':>8s}")
-    units = f"{'':11s} {'':>5s} {'[m]':>8s} {'[m]':>8s} {'[m]':>9s} {'[1/s2]':>8s} {'':>6s} {'[m]':>9s} {'[m/s]':>8s}"
+    units = f"{'':14s} {'':>5s} {'[m]':>8s} {'[m]':>8s} {'[m]':>9s} {'[1/s2]':>8s} {'':>6s} {'[m]':>9s} {'[m/s]':>8s}"
     rows = [head, units]
     for name, v in summary.items():
         rows.append(
-            f"{name:11s} {v['seeds']:5d} {v['mpf_error_rms_m']:8.3f} {v['mpf_error_p95_m']:8.3f} "
+            f"{name:14s} {v['seeds']:5d} {v['mpf_error_rms_m']:8.3f} {v['mpf_error_p95_m']:8.3f} "
             f"{v['mpf_error_p95_worst_vehicle_m']:9.3f} {v['yaw_rate_total_variation_rads']:8.4f} "
             f"{100 * v['saturated_fraction']:6.1f} {v['gamma_disagreement_p95_m']:9.3f} "
             f"{v['target_velocity_error_rms_ms']:8.4f}"

@@ -39,7 +39,8 @@ file over it (tables merge key by key, arrays such as ``vehicles`` replace).
                     turbulence = {sigma_ms = 0.05, tau_s = 30.0} (sitl.sea: JONSWAP waves, a
                     Gauss-Markov fluctuation of the current; seeded from the scenario's seed)
     [navigation]    the vehicles' own navigation errors (sitl.navigation.NavConfig): pos_sigma_m,
-                    drift_sigma_m, drift_tau_s, heading_sigma_deg, delay_s, rate_hz; none by default
+                    drift_sigma_m, drift_tau_s, heading_sigma_deg, heading_drift_sigma_deg,
+                    heading_drift_tau_s, delay_s, rate_hz; none by default (the truth)
     [[vehicles]]    id (= its MAVLink system id), start = {north_m, east_m, down_m, yaw_deg},
                     path = {type = ...}, gamma0_m, controller = {...overrides},
                     vehicle_model = {...overrides}, navigation = {...overrides}, connection = "sitl" | a pymavlink string,
