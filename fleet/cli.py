@@ -55,6 +55,10 @@ def _gain_report(sc, metrics: dict, result) -> list[str]:
     c = v0.controller
     cur = np.array([sc.current.velocity_ned(0.0, np.array(v.start_pos_ned_m)) for v in sc.vehicles])
     d_v = float(np.linalg.norm(cur, axis=1).max())
+    d_w = abs(sc.rate_disturbance_rads)
+    if sc.sea is not None:      # waves and turbulence at 3 sigma (their sup is never met: sitl.sea)
+        d_v += sc.sea.velocity_3sigma_ms()
+        d_w += sc.sea.yaw_rate_3sigma_rads()
     tr = result.trace
     win = tr.t >= sc.transient_s
     ve = tr.target_vel_err_ms[win]
@@ -62,8 +66,7 @@ def _gain_report(sc, metrics: dict, result) -> list[str]:
     radius = max(v.path.max_radius() for v in sc.vehicles)
     if c.rho_ms > 0.0 or c.observer:
         eq = "(19)" if c.observer else "(12)"
-        rb = rho_bound(c.rho_ms, c.epsilon_m, 0.0 if c.observer else d_v, abs(sc.rate_disturbance_rads),
-                       v_err, 0.0, radius)
+        rb = rho_bound(c.rho_ms, c.epsilon_m, 0.0 if c.observer else d_v, d_w, v_err, 0.0, radius)
         note = " (observer errors taken as 0: a lower bound)" if c.observer else ""
         lines.append(rb.describe(eq) + note)
     L = laplacian(len(sc.vehicles), sc.communication.edges)

@@ -152,6 +152,20 @@ class Sea:
     def yaw_rate(self, t: float, pos_ned_m) -> float:
         return 0.0 if self.waves is None else self.waves.yaw_rate(t, pos_ned_m)
 
+    def velocity_3sigma_ms(self) -> float:
+        """Three standard deviations of ``|velocity_ned|``'s parts, added: what the gain bounds (12)/(19)
+        are given for the sea. The sup of a sum of sinusoids (the sum of the amplitudes, where all the
+        phases line up) is some ten times the rms for 32 components and is never met; a Gaussian sea
+        passes 3 sigma a few times in a thousand."""
+        v = 0.0 if self.waves is None else 3.0 * math.sqrt(float(np.sum(self.waves._u ** 2)) / 2.0)
+        if self.turbulence is not None:
+            v += 3.0 * math.sqrt(2.0) * self.turbulence.sigma_ms      # both axes
+        return v
+
+    def yaw_rate_3sigma_rads(self) -> float:
+        """Three standard deviations of the waves' yaw rate, as :meth:`velocity_3sigma_ms`."""
+        return 0.0 if self.waves is None else 3.0 * math.sqrt(float(np.sum(self.waves._r ** 2)) / 2.0)
+
 
 def _components(spec: Mapping[str, Any], where: str, default: int) -> int:
     n = spec.get("components", default)

@@ -108,3 +108,14 @@ def test_the_sea_reaches_the_sitl_vehicles():
     assert np.allclose(veh.current.velocity_ned(12.0, p), sc.current.velocity_ned(12.0, p) + sc.sea.velocity_ned(12.0, p))
     veh.advance(30.0)              # in HOLD, at rest: the waves move and turn it
     assert abs(veh.state.yaw_rad - sc.vehicles[0].start_yaw_rad) > 1e-3
+
+
+def test_three_sigma_of_the_sea_for_the_gain_check():
+    """What the gain check takes for the sea is passed a few times in a thousand, as 3 sigma of a
+    Gaussian: the waves are a sum of many sinusoids of random phases."""
+    sea = sea_from_config({"waves": {"hs_m": HS, "tp_s": TP}, "turbulence": {"sigma_ms": 0.05, "tau_s": 30.0}}, 1)
+    _, v = _series(sea.velocity_ned, 4000.0, 0.5)
+    _, r = _series(sea.yaw_rate, 4000.0, 0.5)
+    assert float(np.mean(np.linalg.norm(v, axis=1) > sea.velocity_3sigma_ms())) < 0.01
+    assert float(np.mean(np.abs(r) > sea.yaw_rate_3sigma_rads())) < 0.01
+    assert float(np.mean(np.abs(r) > sea.yaw_rate_3sigma_rads() / 2.0)) > 0.05     # and not far above it
