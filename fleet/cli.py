@@ -604,7 +604,8 @@ def _simulation_commands(sub) -> None:
     s.add_argument("--duration", type=_positive_float, metavar="S", help="simulated seconds (default: 900)")
     s.add_argument("--json", metavar="FILE", help="write the metrics as JSON to FILE")
     s.add_argument("--noise-free", action="store_true",
-                   help="no noise on target fixes and no message loss (currents and lags stay)")
+                   help="no noise on target fixes or in the vehicles' navigation, no message loss (currents, waves "
+                        "and lags, the navigation's delay among them, stay)")
     s.add_argument("--true-target", action="store_true",
                    help="feed every controller the TRUE target state (pose, velocity, yaw rate) instead of its "
                         "estimate: the error left is the control's, the rest of a normal run's the estimate's "

@@ -216,7 +216,8 @@ class Scenario:
             d.setdefault("target_fixes", {}).update(pos_noise_m=0.0, heading_noise_deg=0.0, loss=0.0,
                                                     velocity_noise_ms=0.0, yaw_rate_noise_dps=0.0)
             d.setdefault("communication", {}).update(loss=0.0)
-            quiet = dict(pos_sigma_m=0.0, drift_sigma_m=0.0, heading_sigma_deg=0.0)   # its delay stays
+            quiet = dict(pos_sigma_m=0.0, drift_sigma_m=0.0, heading_sigma_deg=0.0,   # its delay stays
+                         heading_drift_sigma_deg=0.0)
             for nav in [d.get("navigation")] + [v.get("navigation") for v in d.get("vehicles", [])]:
                 if isinstance(nav, dict) and nav:
                     nav.update(quiet)

@@ -162,3 +162,9 @@ def test_heading_drift_is_a_gauss_markov_bias_under_the_white_noise():
     assert -1.0 / slope == pytest.approx(30.0, rel=0.2)
     assert math.exp(intercept / 2.0) == pytest.approx(1.0, rel=0.1)
     assert math.sqrt(float(np.mean(e * e)) - math.exp(intercept)) == pytest.approx(0.2, rel=0.3)
+
+
+def test_noise_free_keeps_the_navigation_delay_and_drops_its_noise():
+    sc = load_scenario("paper-dob3-sea").with_overrides(noise_free=True)
+    assert all(v.navigation == NavConfig(drift_tau_s=60.0, heading_drift_tau_s=120.0, delay_s=0.2)
+               for v in sc.vehicles)
