@@ -15,6 +15,8 @@ setpoints before its guided mode (PX4's OFFBOARD) only after ``pre_stream_s`` of
 
 from __future__ import annotations
 
+import math
+
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from . import mavlink_adapter as ma
@@ -49,6 +51,8 @@ class AutopilotSession:
         self.commands = CommandQueue(sysid, retry_s, attempts, emit=emit, say=say)
         self._streams_requested = False
         self._origin_asked = 0.0
+        self.turn_rate_max_dps = None       # the autopilot's own limit, once read
+        self._limit_asked, self._limit_asks = -math.inf, 0
 
     # -- what it says -----------------------------------------------------------------
     def heartbeat(self, msg) -> str:
@@ -91,7 +95,30 @@ class AutopilotSession:
         """Ask for the streams the first time, then send what is due."""
         if not self._streams_requested:
             self._request_streams()
+        self._ask_limit(t)
         self.commands.pump(t)
+
+    def _ask_limit(self, t: float) -> None:
+        """Read the autopilot's turn-rate limit (three tries, 2 s apart: PARAM_VALUE may be lost)."""
+        name = getattr(self.profile, "turn_rate_param", None)
+        if name is None or self.turn_rate_max_dps is not None or self._limit_asks >= 3 or t - self._limit_asked < 2.0:
+            return
+        self._limit_asked, self._limit_asks = t, self._limit_asks + 1
+        self.emit(ma.param_request_read(self.sysid, name))
+
+    def param_value(self, msg, limits) -> Say | None:
+        """A PARAM_VALUE: the turn-rate limit, said once when ``limits`` (the controller's) ask more."""
+        val = ma.param_value(msg)
+        name = getattr(self.profile, "turn_rate_param", None)
+        if val is None or name is None or val[0] != name or self.turn_rate_max_dps is not None:
+            return None
+        self.turn_rate_max_dps = val[1]
+        ours = math.degrees(limits.rate_max_rads)
+        if 0.0 < val[1] < ours - 1e-6:
+            return Say(f"mpf: [controller.limits] rate_max_rads asks {ours:.0f} deg/s of an autopilot that allows "
+                       f"{val[1]:.0f} deg/s ({name}): the law's sharpest turns will be cut there",
+                       M.MAV_SEVERITY_WARNING)
+        return None
 
     def _request_streams(self) -> None:
         self._streams_requested = True

@@ -265,6 +265,18 @@ def neighbour_message(gamma_m: float, gamma_rate_ms: float, t_fleet_s: float):
     return M.MAVLink_debug_vect_message(NEIGHBOUR_NAME, int(round(t_fleet_s * 1e6)), hi, lo, float(gamma_rate_ms))
 
 
+def param_request_read(target_system: int, name: str):
+    """PARAM_REQUEST_READ of one parameter by name (index -1), to the autopilot's component 1."""
+    return M.MAVLink_param_request_read_message(target_system, 1, name.encode(), -1)
+
+
+def param_value(msg) -> tuple[str, float] | None:
+    """(name, value) of a PARAM_VALUE, or None when the value is not finite."""
+    name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+    value = float(msg.param_value)
+    return (name.rstrip("\0"), value) if math.isfinite(value) else None
+
+
 def reference_message(origin_id: int, capability_ms: float, t_fleet_s: float):
     """DEBUG_VECT carrying one reference-speed entry (see the module docstring)."""
     if not (math.isfinite(capability_ms) and math.isfinite(t_fleet_s)) or t_fleet_s < 0 or capability_ms < 0:

@@ -287,6 +287,8 @@ class NodeCore:
             ap.origin_heard()
         elif kind == "COMMAND_ACK":
             ap.ack(msg)
+        elif kind == "PARAM_VALUE":
+            self._tell(ap.param_value(msg, self.controller.config.limits))
         elif kind in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME", "TIMESYNC"):
             pose = self.nav.pose
             event = self.nav.handle(kind, msg, t)

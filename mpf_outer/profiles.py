@@ -49,6 +49,7 @@ class Profile:
     guided_name = "GUIDED"
     loss_behaviour = ""
     stream_before_mode = False  # hold setpoints must stream before the guided mode is accepted
+    turn_rate_param = None      # the autopilot's own turn-rate limit (deg/s), read at start: checked against ours
 
     def matches(self, autopilot: int, mav_type: int) -> bool:
         """Is a HEARTBEAT's autopilot and vehicle type this profile's?"""
@@ -74,6 +75,7 @@ class ArduPilotRover(Profile):
     name = "ardupilot_rover"
     mav_types = _SURFACE
     guided_mode, hold_mode = 15, 5
+    turn_rate_param = "ATC_STR_RAT_MAX"   # AR_AttitudeControl: steering rate limit, deg/s (0: none)
     loss_behaviour = "ArduPilot Rover stops 3 s after the last guided setpoint"
 
 

@@ -111,6 +111,43 @@ def test_px4_asks_for_offboard_only_after_setpoints_have_streamed_and_in_main_an
     assert PROFILES["px4_rover"].is_guided(px4_custom_mode(6, 2)) and not PROFILES["px4_rover"].is_guided(None)
 
 
+def test_the_session_reads_the_turn_rate_limit_and_says_once_when_ours_asks_more():
+    """A fleet file asking 60 deg/s of an ArduPilot limited to 40 deg/s (ATC_STR_RAT_MAX): one
+    warning naming both; asked three times 2 s apart while no answer comes; PX4 is not asked."""
+    ap, sent, _ = _session()
+    ap.heartbeat(_heartbeat())
+    for k in range(12):
+        ap.pump(0.5 * k)
+    asks = [m for m in sent if m.get_type() == "PARAM_REQUEST_READ"]
+    assert [(m.param_id, m.param_index, m.target_component) for m in asks] == [("ATC_STR_RAT_MAX", -1, 1)] * 3
+    value = lambda v: _one(M.MAVLink_param_value_message(b"ATC_STR_RAT_MAX", v, M.MAV_PARAM_TYPE_REAL32, 50, 7))  # noqa: E731
+    said = ap.param_value(value(40.0), Limits(rate_max_rads=math.radians(60.0)))
+    assert said.severity == M.MAV_SEVERITY_WARNING and ap.turn_rate_max_dps == 40.0
+    assert said.text == ("mpf: [controller.limits] rate_max_rads asks 60 deg/s of an autopilot that allows 40 deg/s "
+                         "(ATC_STR_RAT_MAX): the law's sharpest turns will be cut there")
+    assert ap.param_value(value(40.0), Limits(rate_max_rads=math.radians(60.0))) is None      # once
+    other = _one(M.MAVLink_param_value_message(b"WP_SPEED", 2.0, M.MAV_PARAM_TYPE_REAL32, 50, 3))
+    fresh, _, _ = _session()
+    fresh.heartbeat(_heartbeat())
+    assert fresh.param_value(other, Limits()) is None and fresh.turn_rate_max_dps is None
+    assert fresh.param_value(value(120.0), Limits()) is None and fresh.turn_rate_max_dps == 120.0   # within
+    px4, sent4, _ = _session()
+    px4.heartbeat(_heartbeat(autopilot=M.MAV_AUTOPILOT_PX4, mav_type=M.MAV_TYPE_GROUND_ROVER))
+    px4.pump(0.0)
+    assert not [m for m in sent4 if m.get_type() == "PARAM_REQUEST_READ"]
+
+
+def test_a_node_on_a_sitl_rover_limited_below_its_law_warns_once():
+    from .nodeloop import Loop
+
+    loop = Loop(auto_engage=True)
+    loop.vehicle.params.set("ATC_STR_RAT_MAX", 40.0)     # our law's default limit is 1 rad/s = 57 deg/s
+    loop.run(5.0)
+    warn = [t for t in loop.node.log if "ATC_STR_RAT_MAX" in t]
+    assert warn == ["mpf: [controller.limits] rate_max_rads asks 57 deg/s of an autopilot that allows 40 deg/s "
+                    "(ATC_STR_RAT_MAX): the law's sharpest turns will be cut there"]
+
+
 def test_the_origin_is_asked_again_until_it_comes():
     ap, sent, _ = _session()
     ap.heartbeat(_heartbeat())
