@@ -10,7 +10,7 @@ MAVLink surface in simulation time, :func:`sitl.steptest.step_table`), and
 ArduPilot Rover 4.5.4's motorboat SITL as issue 12 measured it; then the
 ardupilot_boat's error against ArduPilot, and the microseconds one 0.1 s
 model step costs for each model (the in-process simulation's load).
-Over UDP in wall time the same protocol is /work/shared/tools/step_response.py
+Over UDP in wall time the same protocol is the team's step_response.py tool (kept beside this repository)
 against ``mpf-sitl --vehicle-model ardupilot_boat``.
 """
 

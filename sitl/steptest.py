@@ -1,6 +1,6 @@
 """Step responses of the SITL vehicle through its MAVLink surface, in simulation time.
 
-The protocol of ``/work/shared/tools/step_response.py`` (which runs it over UDP
+The protocol of the team's ``step_response.py`` tool (kept beside this repository; it runs it over UDP
 in wall time against any Rover/Boat, ArduPilot's included): arm in GUIDED,
 ask for ATTITUDE and GLOBAL_POSITION_INT at 20 Hz, stream
 SET_POSITION_TARGET_LOCAL_NED (BODY_NED, mask 0x05C7) at 10 Hz: 3 s still,
