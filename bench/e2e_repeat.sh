@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# The end-to-end tests, RUNS times in a row from a fresh clone of this repository's HEAD, optionally
+# with a CPU-bound process beside them (issue 15: "ten runs in a row, with and without a CPU hog").
+#
+#   bash bench/e2e_repeat.sh [RUNS] [--hog]      (default 10 runs, no hog)
+#
+# Each run is `python3 -m pytest` over every test file that starts processes (SITL, hub, nodes,
+# launcher), in a new random order; a line per run goes to the terminal and to
+# bench/results/e2e-repeat[-hog].txt, ending with the count of runs that passed. The clone is
+# installed into its own virtual environment (with the system's packages, so nothing is
+# downloaded) so that the installed `mpf_outer` is the clone's, not this checkout's.
+set -euo pipefail
+runs=10
+hog=0
+for a in "$@"; do
+    case "$a" in
+        --hog) hog=1 ;;
+        ''|*[!0-9]*) echo "usage: bash bench/e2e_repeat.sh [RUNS] [--hog]" >&2; exit 2 ;;
+        *) runs="$a" ;;
+    esac
+done
+here="$(cd "$(dirname "$0")/.." && pwd)"
+out="$here/bench/results/e2e-repeat$([ "$hog" = 1 ] && echo -hog).txt"
+work="$(mktemp -d /tmp/mpf-e2e-XXXXXX)"
+hog_pid=""
+cleanup() {
+    [ -n "$hog_pid" ] && kill "$hog_pid" 2>/dev/null || true
+    rm -rf "$work"
+}
+trap cleanup EXIT
+
+git clone --quiet "$here" "$work/clone"
+python3 -m venv --system-site-packages "$work/venv"
+"$work/venv/bin/python" -m pip install --quiet --no-deps --no-build-isolation -e "$work/clone" >/dev/null
+export PATH="$work/venv/bin:$PATH"
+cd "$work/clone"
+files=(tests/test_fleet_run.py tests/test_loopback_fleet.py tests/test_loopback_node.py tests/test_lockstep.py
+       tests/test_netns.py tests/test_n2k_fleet.py tests/test_sitl_clients.py tests/test_procs.py
+       tests/test_fleet_nodes.py tests/test_sitl_wire.py tests/test_latency.py tests/test_nmea2000.py)
+if [ "$hog" = 1 ]; then
+    python3 -c "while True: pass" &
+    hog_pid=$!
+fi
+{
+    echo "# $(date -u +%FT%TZ) $(git rev-parse --short HEAD), $runs runs, hog=$hog, $(nproc) cores"
+    echo "# python3 -m pytest -q ${files[*]}"
+} | tee "$out"
+passed=0
+for i in $(seq 1 "$runs"); do
+    t0=$(date +%s)
+    if python3 -m pytest -q -p no:cacheprovider "${files[@]}" > "$work/run.log" 2>&1; then
+        verdict=pass; passed=$((passed + 1))
+    else
+        verdict=FAIL
+    fi
+    summary="$(grep -E '^(FAILED|ERROR)|[0-9]+ (passed|failed)' "$work/run.log" | tail -6 | tr '\n' ' ')"
+    left=0                                   # processes of this clone's still running
+    for pid in $(pgrep -f 'sitl|mpf_outer|fleet' || true); do
+        case "$(readlink "/proc/$pid/cwd" 2>/dev/null)" in "$work"*) left=$((left + 1)) ;; esac
+    done
+    echo "run $i: $verdict in $(( $(date +%s) - t0 )) s; $summary; processes left after it: $left" | tee -a "$out"
+    [ "$verdict" = FAIL ] && cp "$work/run.log" "$out.run$i.log"
+done
+echo "$passed of $runs runs passed" | tee -a "$out"
+[ "$passed" = "$runs" ]
