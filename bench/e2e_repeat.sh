@@ -20,7 +20,9 @@ for a in "$@"; do
     esac
 done
 here="$(cd "$(dirname "$0")/.." && pwd)"
-out="$here/bench/results/e2e-repeat$([ "$hog" = 1 ] && echo -hog).txt"
+suffix=""
+[ "$hog" = 1 ] && suffix="-hog"
+out="$here/bench/results/e2e-repeat$suffix.txt"
 work="$(mktemp -d /tmp/mpf-e2e-XXXXXX)"
 hog_pid=""
 cleanup() {
@@ -59,7 +61,7 @@ for i in $(seq 1 "$runs"); do
         case "$(readlink "/proc/$pid/cwd" 2>/dev/null)" in "$work"*) left=$((left + 1)) ;; esac
     done
     echo "run $i: $verdict in $(( $(date +%s) - t0 )) s; $summary; processes left after it: $left" | tee -a "$out"
-    [ "$verdict" = FAIL ] && cp "$work/run.log" "$out.run$i.log"
+    if [ "$verdict" = FAIL ]; then cp "$work/run.log" "$out.run$i.log"; fi
 done
 echo "$passed of $runs runs passed" | tee -a "$out"
 [ "$passed" = "$runs" ]
