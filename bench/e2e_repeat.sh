@@ -33,7 +33,7 @@ trap cleanup EXIT
 
 git clone --quiet "$here" "$work/clone"
 python3 -m venv --system-site-packages "$work/venv"
-"$work/venv/bin/python" -m pip install --quiet --no-deps --no-build-isolation -e "$work/clone" >/dev/null
+"$work/venv/bin/python" -m pip install --quiet --no-deps -e "$work/clone" >/dev/null
 export PATH="$work/venv/bin:$PATH"
 cd "$work/clone"
 files=(tests/test_fleet_run.py tests/test_loopback_fleet.py tests/test_loopback_node.py tests/test_lockstep.py
