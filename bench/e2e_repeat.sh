@@ -6,7 +6,8 @@
 #
 # Each run is `python3 -m pytest` over every test file that starts processes (SITL, hub, nodes,
 # launcher), in a new random order; a line per run goes to the terminal and to
-# bench/results/e2e-repeat[-hog].txt, ending with the count of runs that passed. The clone is
+# bench/results/e2e-repeat[-hog].txt, ending with the count of runs that passed (the first run's
+# log, with its slowest tests and its skips, and every failing run's beside it). The clone is
 # installed into its own virtual environment (with the system's packages, so nothing is
 # downloaded) so that the installed `mpf_outer` is the clone's, not this checkout's.
 set -euo pipefail
@@ -50,7 +51,7 @@ fi
 passed=0
 for i in $(seq 1 "$runs"); do
     t0=$(date +%s)
-    if python3 -m pytest -q -p no:cacheprovider "${files[@]}" > "$work/run.log" 2>&1; then
+    if python3 -m pytest -q -rs --durations=25 -p no:cacheprovider "${files[@]}" > "$work/run.log" 2>&1; then
         verdict=pass; passed=$((passed + 1))
     else
         verdict=FAIL
@@ -61,7 +62,8 @@ for i in $(seq 1 "$runs"); do
         case "$(readlink "/proc/$pid/cwd" 2>/dev/null)" in "$work"*) left=$((left + 1)) ;; esac
     done
     echo "run $i: $verdict in $(( $(date +%s) - t0 )) s; $summary; processes left after it: $left" | tee -a "$out"
-    if [ "$verdict" = FAIL ]; then cp "$work/run.log" "$out.run$i.log"; fi
+    # the first run's log (its slowest tests, its skips) and every failing run's are kept
+    if [ "$verdict" = FAIL ] || [ "$i" = 1 ]; then cp "$work/run.log" "$out.run$i.log"; fi
 done
 echo "$passed of $runs runs passed" | tee -a "$out"
 [ "$passed" = "$runs" ]
