@@ -26,11 +26,14 @@ suffix=""
 out="$here/bench/results/e2e-repeat$suffix.txt"
 work="$(mktemp -d /tmp/mpf-e2e-XXXXXX)"
 hog_pid=""
-cleanup() {
-    [ -n "$hog_pid" ] && kill "$hog_pid" 2>/dev/null || true
+test_pid=""
+cleanup() {      # the hog, a pytest still running (it stops what its tests started), the clone
+    for pid in $hog_pid $test_pid; do kill "$pid" 2>/dev/null || true; done
+    [ -n "$test_pid" ] && wait "$test_pid" 2>/dev/null
     rm -rf "$work"
 }
 trap cleanup EXIT
+trap 'exit 130' INT TERM
 
 git clone --quiet "$here" "$work/clone"
 python3 -m venv --system-site-packages "$work/venv"
@@ -51,11 +54,14 @@ fi
 passed=0
 for i in $(seq 1 "$runs"); do
     t0=$(date +%s)
-    if python3 -m pytest -q -rs --durations=25 -p no:cacheprovider "${files[@]}" > "$work/run.log" 2>&1; then
+    python3 -m pytest -q -rs --durations=25 -p no:cacheprovider "${files[@]}" > "$work/run.log" 2>&1 &
+    test_pid=$!
+    if wait "$test_pid"; then          # (waited on in the background, so a TERM stops the loop at once)
         verdict=pass; passed=$((passed + 1))
     else
         verdict=FAIL
     fi
+    test_pid=""
     summary="$(grep -E '^(FAILED|ERROR)|[0-9]+ (passed|failed)' "$work/run.log" | tail -6 | tr '\n' ' ')"
     left=0                                   # processes of this clone's still running
     for pid in $(pgrep -f 'sitl|mpf_outer|fleet' || true); do

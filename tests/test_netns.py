@@ -21,12 +21,13 @@ WHY = unavailable()
 @pytest.mark.skipif(WHY is not None, reason=f"no network namespaces here: {WHY}")
 def test_the_fleet_across_network_namespaces_reaches_the_loopback_formation(tmp_path):
     before = set(subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split())
-    scn = load_scenario("paper-dob3").with_overrides(duration_s=300.0)
-    # (on the wall clock, eight processes across the hosts: 2x is what this 2-core machine sustains with
-    # the rest of the suite and other multi-process runs about; 4x fell behind once, with the SITL late
-    # for 2 % of the time, when a fault matrix ran beside them too, and 3x once, late for 3 %, beside a
-    # loopback node test; a run that falls behind is unhealthy and says so)
-    rec = run_netns(scn, tmp_path, speedup=2.0, duration_s=300.0)
+    scn = load_scenario("paper-dob3").with_overrides(duration_s=240.0)
+    # On the wall clock, eight processes across the hosts, at real time: a SITL loop turn is late when
+    # it comes more than a 10 Hz period of simulated time after the last, so at 1x a turn may wait
+    # 100 ms for a core before it counts. 2x (50 ms) fell behind, the SITL late for 2 % of the time,
+    # with a CPU hog and other multi-process runs beside the suite, 3x and 4x likewise beside a loopback
+    # test or a fault matrix. A run that falls behind is unhealthy and says so.
+    rec = run_netns(scn, tmp_path, speedup=1.0, duration_s=240.0)
     assert rec["healthy"], rec["problems"]
     assert set(rec["exit_codes"].values()) == {0}
     verdict = faults.judge(load_run(tmp_path), faults.Row("netns"))
