@@ -15,8 +15,10 @@ Timing (all derived from the scenario, none hard-coded):
   navigation's pose (the truth without ``[navigation]``; with it, the noisy,
   drifting, late solution of ``sitl.navigation``, made every ``1/rate_hz``
   s, the controller and its observer holding the newest one; the metrics
-  always use the truth) and on its *own* estimate of the target, predicted
-  to the control instant;
+  always use the truth; a node told the solution's age, ``[node]
+  nav_delay_s``, dead-reckons it to the control instant as the node does,
+  ``mpf_outer.latency.PosePredictor`` with its own yaw rates) and on its *own*
+  estimate of the target, predicted to the control instant;
 * target fixes every ``target_fixes.period_s``, sampled from the true target
   with noise, each delivered to each vehicle after ``delay_s + U(0, jitter_s)``
   unless lost; the estimator gets the fix's own timestamp, and the fields the
@@ -50,6 +52,7 @@ from mpf_outer.controller import CmpfController, TargetInput
 from mpf_outer.errors import ConfigError
 from mpf_outer.estimator import TargetEstimator
 from mpf_outer.geometry import rotation
+from mpf_outer.latency import PosePredictor
 from sitl import model as vm
 from sitl.navigation import Navigation
 from sitl.target_link import ESTIMATOR_KEYWORDS, reported_fix
@@ -229,12 +232,17 @@ class _Fleet:
     eps: list      # epsilon_m as arrays, for the true MPF error
     navs: list = None    # sitl.navigation.Navigation, or None (the truth)
     poses: list = None   # the newest navigation solution each controller holds
+    nav_delay_s: float = 0.0    # [node] nav_delay_s: the solution's age each node dead-reckons over
+    predictors: list = None     # mpf_outer.latency.PosePredictor per vehicle, with nav_delay_s > 0
 
     @classmethod
     def start(cls, sc: Scenario) -> "_Fleet":
         # the fourth child of the scenario's SeedSequence (the first three are _Network's), one per vehicle
         nav_seeds = np.random.SeedSequence(sc.seed, spawn_key=(3,)).spawn(len(sc.vehicles))
+        nav_delay_s = float((sc.nodes.node if sc.nodes is not None else {}).get("nav_delay_s", 0.0))
         return cls(
+            nav_delay_s=nav_delay_s,
+            predictors=[PosePredictor() for _ in sc.vehicles] if nav_delay_s > 0.0 else None,
             navs=[None if v.navigation is None else Navigation(v.navigation, np.random.default_rng(s))
                   for v, s in zip(sc.vehicles, nav_seeds)],
             poses=[None] * len(sc.vehicles),
@@ -306,9 +314,11 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult,
             target_in = TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
             tr.target_vel_est_ned_ms[k, i] = est.vel_ned_ms
             tr.target_vel_err_ms[k, i] = math.hypot(*(est.vel_ned_ms - tgt.vel_ned_ms))
-        pos_nav, R_nav = _navigation(fleet, i, t, st, dim)
+        pos_nav, R_nav = _navigation(sc, fleet, i, t, st, dim)
         sp = ctrl.step(t, pos_nav, R_nav, truth_in if true_target else target_in)
         sps.append(sp)
+        if fleet.predictors is not None:
+            fleet.predictors[i].sent(t, sp.yaw_rate_rads)
         _count_setpoint(res, sp, vehicle.controller.limits)
         p_path = vehicle.path.position(ctrl.gamma)
         e_true = law.mpf_error(st.pos_ned_m, st.R, fleet.eps[i], law.desired_position(p_t_true, R_t_true, p_path))
@@ -316,18 +326,41 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult,
     return sps, ests
 
 
-def _navigation(fleet: _Fleet, i: int, t: float, st, dim: int):
+def _navigation(sc: Scenario, fleet: _Fleet, i: int, t: float, st, dim: int):
     """Vehicle ``i``'s pose as its controller sees it at ``t``: the truth, or (with ``[navigation]``)
     the newest solution of its navigation, which records the truth at every control instant and makes
-    a solution every ``1 / rate_hz`` s."""
+    a solution every ``1 / rate_hz`` s; with ``[node] nav_delay_s``, that solution dead-reckoned from
+    ``nav_delay_s`` before its stamp to ``t`` with its own ground velocity and the yaw rates sent, as
+    :meth:`mpf_outer.ownnav.OwnNavigation.predict` does on a node."""
     nav = fleet.navs[i]
     if nav is None:
         return st.pos_ned_m, st.R
-    nav.record(t, st.pos_ned_m, st.yaw_rad)
+    if fleet.predictors is None:
+        nav.record(t, st.pos_ned_m, st.yaw_rad)
+    else:
+        nav.record(t, st.pos_ned_m, st.yaw_rad, (*_ground_velocity_ne(sc, st, t), float(st.rates_rads[-1])))
     held = fleet.poses[i]
     if held is None or t >= held.t + 1.0 / nav.cfg.rate_hz - 1e-9:
         held = fleet.poses[i] = nav.solution(t)
-    return held.pos_ned_m, rotation(held.yaw_rad, dim)
+    if fleet.predictors is None:
+        return held.pos_ned_m, rotation(held.yaw_rad, dim)
+    vn, ve, rate = held.extra
+    _, (north, east), yaw = fleet.predictors[i].predict(held.t - fleet.nav_delay_s, held.pos_ned_m, held.yaw_rad,
+                                                        (vn, ve), rate, t, 0.0)
+    pos = np.array([north, east]) if dim == 2 else np.array([north, east, held.pos_ned_m[2]])
+    return pos, rotation(yaw, dim)
+
+
+def _ground_velocity_ne(sc: Scenario, st, t: float) -> tuple:
+    """The vehicle's true horizontal velocity over ground at ``t`` (through the water, current and sea),
+    which its navigation reports with its position (as the SITL's GLOBAL_POSITION_INT vx, vy)."""
+    cur = sc.current.velocity_ned(t, st.pos_ned_m)
+    if sc.sea is not None:
+        cur = cur + sc.sea.velocity_ned(t, st.pos_ned_m)
+    v = st.R[:, 0] * st.speed_ms + cur[: st.dim]
+    if st.sway_ms != 0.0:
+        v = v + st.R[:, 1] * st.sway_ms
+    return float(v[0]), float(v[1])
 
 
 def _physics(sc: Scenario, fleet: _Fleet, tgt, sps: list, t: float, sub: int, dt_p: float, rate_dist):

@@ -98,6 +98,8 @@ class NodeConfig:
     setpoint_check_s: float = 5.0          # window of the achieved-vs-commanded check
     pre_stream_s: float = 1.0              # PX4: setpoints streamed before asking for OFFBOARD
     latency_compensation: bool = True      # TIMESYNC the autopilot link and predict the pose over it
+    nav_delay_s: float = 0.0               # the navigation solution's age when the autopilot reports it
+    #                                        (its filter's latency): the pose is dead-reckoned over it
     target_fields: tuple = TARGET_FIELDS   # what the target reports that the estimator fuses: "velocity",
     #                                        "yaw_rate" ([] for none); its pose is always used
 
@@ -125,12 +127,15 @@ class NodeConfig:
             raise ConfigError(f"node.target_lost_action: 'hold' or 'loiter', got {self.target_lost_action!r}")
         positive = ("control_rate_hz", "neighbour_period_s", "telemetry_timeout_s", "command_retry_s",
                     "operator_period_s", "target_max_speed_ms", "setpoint_check_s")
-        non_negative = ("cog_min_speed_ms", "min_separation_m", "slow_separation_m", "pre_stream_s")
+        non_negative = ("cog_min_speed_ms", "min_separation_m", "slow_separation_m", "pre_stream_s", "nav_delay_s")
         for name in positive + non_negative:
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
             if not ok or (v <= 0 if name in positive else v < 0):
                 raise ConfigError(f"node.{name}: must be {'> 0' if name in positive else '>= 0'}, got {v!r}")
+        if self.nav_delay_s >= self.telemetry_timeout_s:
+            raise ConfigError(f"node.nav_delay_s: must be less than telemetry_timeout_s ({self.telemetry_timeout_s} s), "
+                              f"else every pose is stale on arrival; got {self.nav_delay_s}")
         if self.control_rate_hz < 2.0:
             raise ConfigError(f"node.control_rate_hz: must be >= 2 Hz, got {self.control_rate_hz}")
         if isinstance(self.command_attempts, bool) or not isinstance(self.command_attempts, int) \
@@ -193,7 +198,7 @@ class NodeCore:
         self._out: list = []
         self.autopilot = AutopilotSession(c.vehicle_sysid, c.profile, c.command_retry_s, c.command_attempts,
                                           c.auto_engage, c.pre_stream_s, emit=self._out.append, say=self._tell)
-        self.nav = OwnNavigation(c.origin, c.telemetry_timeout_s, c.latency_compensation)
+        self.nav = OwnNavigation(c.origin, c.telemetry_timeout_s, c.latency_compensation, c.nav_delay_s)
         self.target_feed = TargetFeed(self.estimator, c.origin, c.cog_min_speed_ms, c.target_fields,
                                       count=self.stats.count)
         self.neighbour_feed = NeighbourFeed(self.controller)

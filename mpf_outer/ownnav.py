@@ -6,7 +6,8 @@ TIMESYNC answers and keeps
 * the latest :class:`~mpf_outer.nodeparts.Pose`, stamped at its sample time on the node's clock:
   through the TIMESYNC offset when the autopilot answers it (and latency compensation is on),
   else by the least-delay mapping of its ``time_boot_ms`` (which takes the link's fastest delay
-  for part of the offset);
+  for part of the offset), less the navigation solution's own age (``nav_delay_s``: a navigation
+  filter reports the vehicle as it was that long before the stamp);
 * the autopilot's boot clock (:class:`~mpf_outer.nodeparts.VehicleClock`: a reboot, a jump, a
   forged stamp), the fleet's time base (its SYSTEM_TIME), and the link's round trip;
 * the pose dead-reckoned to the instant a setpoint sent now acts (:mod:`mpf_outer.latency`).
@@ -33,8 +34,10 @@ class OwnNavigation:
     # first two are the names of the node's counters (:class:`~.node.NodeStats`)
     INVALID, IGNORED, REBOOTED, JUMPED = "invalid_telemetry", "ignored", "rebooted", "jumped"
 
-    def __init__(self, origin: tuple, telemetry_timeout_s: float = 1.0, latency_compensation: bool = True):
+    def __init__(self, origin: tuple, telemetry_timeout_s: float = 1.0, latency_compensation: bool = True,
+                 nav_delay_s: float = 0.0):
         self.origin = origin
+        self.nav_delay_s = nav_delay_s
         self.telemetry_timeout_s = telemetry_timeout_s
         self.latency_compensation = latency_compensation
         self.fleet_clock = StampMapper()    # the vehicle's SYSTEM_TIME (Unix, fleet time) -> our clock
@@ -114,7 +117,7 @@ class OwnNavigation:
         if self._yaw is not None:
             t_mapped = self.clock.map(fix.t_s, t)
             offset = self.timesync.offset_s if self.latency_compensation else None
-            t_pose = min(t_mapped if offset is None else fix.t_s + offset, t)
+            t_pose = min(t_mapped if offset is None else fix.t_s + offset, t) - self.nav_delay_s
             vel = fix.vel_ned_ms[:2]
             self.pose = Pose(t_pose, fix.pos_ned_m[:2], self._yaw, vel, self.achieved[1])
             self.pose_new = True
