@@ -55,7 +55,7 @@ from .profiles import PROFILES
 
 BUILTIN = ("paper-exp1", "paper-exp2", "paper-exp3", "paper-dob3",
            "survey-zigzag", "survey-zigzag-reported", "stop-and-go", "track-example", "ring5-strong-current",
-           "paper-exp2-sea", "paper-dob3-sea")
+           "paper-exp2-sea", "paper-dob3-sea", "paper-exp2-sea-rtk", "paper-dob3-sea-rtk")
 
 TOP_KEYS = {                     # every top-level key of a fleet file (the simulation's are fleet.scenario's)
     "name", "description", "extends", "duration_s", "seed", "control_rate_hz", "physics_rate_hz",
