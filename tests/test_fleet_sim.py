@@ -45,7 +45,7 @@ def test_builtins_carry_the_paper_values(name):
         assert c.epsilon_m == (1.0, 0.0) and c.limits.turn_speed_ms == 1.7 and c.limits.turn_rate_rads == 1.0
         assert v.path.period == pytest.approx(2 * math.pi * 25.0)
     variants = {v.controller.variant for v in sc.vehicles}
-    assert variants == {{"paper-exp1": "nominal", "paper-exp2": "sliding", "paper-exp2-sea": "sliding"}.get(name, "observer")}
+    assert variants == {"nominal" if name == "paper-exp1" else "sliding" if name.startswith("paper-exp2") else "observer"}
     if name != "paper-exp1":
         assert sc.vehicles[0].controller.rho_ms == 0.2 and sc.vehicles[0].controller.eps_w_m == 0.5
     phases = [v.path_spec["phase_deg"] for v in sc.vehicles]
