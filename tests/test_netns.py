@@ -6,6 +6,7 @@ on the true error from the SITLs' own truth logs."""
 
 import csv
 import math
+import os
 import subprocess
 
 import pytest
@@ -38,8 +39,10 @@ def test_the_fleet_across_network_namespaces_reaches_the_loopback_formation(tmp_
         # both neighbours heard through the router on the shore host, the target across the radio
         assert late and all(r["neighbours"] == "2" for r in late)
         assert all(math.isfinite(float(r["target_n_m"])) for r in late)      # the CSV writes "nan" when there is none
-    # nothing left behind: namespaces, and (with them) the veth legs and the bridge
+    # nothing left behind: this run's namespaces, and (with them) its veth legs and bridge (named by
+    # this process's id, fleet.netns.Topology: another run's, beside this one, may come and go)
+    tag = f"mpf{os.getpid() % 10000}"
     after = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
-    assert set(after) <= before
+    assert {n for n in after if n.startswith(tag)} <= before
     links = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True).stdout
-    assert "mpfbr" not in links
+    assert f"mpfbr{os.getpid() % 10000}:" not in links and f"mpfbr{os.getpid() % 10000}@" not in links
