@@ -3,6 +3,8 @@
     mpf-fleet sim SCENARIO [--seed N] [--duration S] [--json FILE] [--noise-free] [--true-target] [--out DIR]
                   [--target-reports pose|velocity,yaw_rate]
     mpf-fleet paper [--seeds N] [--duration S] [--workers N] [--json FILE]
+    mpf-fleet sweep FLEET.toml --param PATH=a,b,c|a:b:n ... [--seeds N] --out DIR [--duration S]
+                    [--workers N | --scheduler tcp://HOST:8786] [--no-plots]   (fleet/sweep.py)
     mpf-fleet scenarios
     mpf-fleet demo [--out DIR] [--speedup X|max] [--wall-clock] [--duration S]
     mpf-fleet run FLEET.toml [--out DIR] [--speedup X|max] [--wall-clock] [--duration S] [--print-commands]
@@ -592,7 +594,8 @@ def _seed(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mpf-fleet", description="Run fleets of CMPF vehicles (Reis et al. 2019).")
     sub = p.add_subparsers(dest="command", required=True)
-    for add in (_simulation_commands, _mavlink_run_commands, _log_commands, _fault_commands, _sitl_commands):
+    for add in (_simulation_commands, _sweep_commands, _mavlink_run_commands, _log_commands, _fault_commands,
+                _sitl_commands):
         add(sub)
     return p
 
@@ -629,6 +632,32 @@ def _simulation_commands(sub) -> None:
                          "navigation instead (paper-exp2-sea, paper-dob3-sea)")
     pp.set_defaults(func=cmd_paper)
     sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
+
+
+def cmd_sweep(args) -> int:
+    from .sweep import cmd_sweep
+    return cmd_sweep(args)
+
+
+def _sweep_commands(sub) -> None:
+    sw = sub.add_parser("sweep", help="a campaign: the simulation over a grid of fleet-file parameters x seeds, "
+                                      "resumable, one row per run, summary plots (fleet/sweep.py)")
+    sw.add_argument("fleet", metavar="FLEET.toml", help="a fleet file or a built-in scenario name")
+    sw.add_argument("--param", action="append", default=[], metavar="PATH=VALUES",
+                    help="a swept key (repeatable; the grid is their product): a dotted fleet-file path "
+                         "(controller.k_c, vehicles[0].gamma0_m) = a list a,b,c or a range a:b:n (n points, "
+                         "a and b included); values are TOML scalars")
+    sw.add_argument("--seeds", type=_seed, default=10, help="seeds 1..N per cell (default 10)")
+    sw.add_argument("--duration", type=_positive_float, metavar="S", help="simulated s per run (default: the file's)")
+    sw.add_argument("--out", metavar="DIR", required=True,
+                    help="sweep.json, fleet.toml, rows.csv, failed.jsonl, sweep-*.png; a rerun resumes it")
+    sw.add_argument("--workers", type=_seed, default=None, help="local processes (default: os.cpu_count())")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask distributed scheduler "
+                                                          "(tcp://HOST:8786; the 'sweep' extra) instead")
+    sw.add_argument("--retries", type=_seed, default=2, help="Dask: re-runs of a task that raised (default 2)")
+    sw.add_argument("--no-plots", action="store_true")
+    sw.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    sw.set_defaults(func=cmd_sweep)
 
 
 def _mavlink_run_commands(sub) -> None:
