@@ -27,8 +27,7 @@ wherever it runs. Every cell is validated by the project's loader before anythin
 * ``sweep-<parameter>.png``: each metric against each swept parameter, median and 5-95 % band over
   the seeds and the other parameters (``fleet.sweepplot``; needs the ``plot`` extra).
 
-Executors: a local process pool (``--workers``, default ``os.cpu_count()``; spawned processes, no
-inherited state), or a Dask distributed cluster (``--scheduler``; the ``sweep`` extra), whose workers
+Executors: a local process pool (``--workers``, default ``os.cpu_count()``), or a Dask distributed cluster (``--scheduler``; the ``sweep`` extra), whose workers
 must have this package installed. A worker lost mid-run is Dask's to handle: the scheduler re-runs
 its tasks (``distributed.scheduler.allowed-failures``, the cluster's setting), and ``--retries``
 re-runs a task that raised.
@@ -244,8 +243,25 @@ def _duration(s: float) -> str:
 
 # -- executors ------------------------------------------------------------------------
 
+def _pool_context():
+    """How the pool's processes start: forked from this process when it runs no other thread (the CLI:
+    the cheapest, the project already imported), else from a fork server that has imported the
+    simulation (forking a process with threads, a Dask client's say, can deadlock the child). A
+    run's result is the same either way: it depends on its arguments only (tested against Dask's
+    spawned workers)."""
+    import multiprocessing
+    import threading
+
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        return multiprocessing.get_context("fork")
+    ctx = multiprocessing.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
+    if ctx.get_start_method() == "forkserver":
+        ctx.set_forkserver_preload(["fleet.sweep", "fleet.sim", "fleet.metrics"])
+    return ctx
+
+
 def run_local(runs: list, workers: int, deliver, timeout_s: float | None = None) -> None:
-    """Every run on a pool of ``workers`` spawned processes (in this process for one worker),
+    """Every run on a pool of ``workers`` processes (:func:`_pool_context`; in this process for one worker),
     ``deliver(run, metrics_or_exception)`` as each finishes."""
     if workers <= 1:
         for r in runs:
@@ -255,11 +271,10 @@ def run_local(runs: list, workers: int, deliver, timeout_s: float | None = None)
                 m = exc
             deliver(r, m)
         return
-    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context()) as pool:
         futures = {pool.submit(run_one, r.fleet, r.seed): r for r in runs}
         try:
             for f in as_completed(futures, timeout=timeout_s):

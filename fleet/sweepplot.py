@@ -138,14 +138,16 @@ def plot_sweep(grid: Grid, rows: list, out) -> list:
     nrow = math.ceil(len(groups) / ncol)
     pngs = []
     for p in grid.params:
-        fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.8 * nrow), squeeze=False)
+        height = 2.8 * nrow + 0.5
+        fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, height), squeeze=False,   # no tight_layout:
+                                 gridspec_kw={"left": 0.06, "right": 0.98, "bottom": 0.5 / height,  # a third
+                                              "top": 1.0 - 0.75 / height, "wspace": 0.3, "hspace": 0.55})  # of the time
         for ax, (metric, series) in zip(axes.flat, groups.items()):
             _panel(ax, p, rows, series, metric)
         for ax in list(axes.flat)[len(groups):]:
             ax.set_visible(False)
-        fig.suptitle(f"{grid.base}: against {p.path} (median, 5-95 % band over {len(grid.seeds)} seeds"
+        fig.suptitle(f"{grid.fleet.get('name', grid.base)}: against {p.path} (median, 5-95 % band over {len(grid.seeds)} seeds"
                      + (" and the other parameters)" if len(grid.params) > 1 else ")"), fontsize=10)
-        fig.tight_layout()
         path = Path(out) / f"sweep-{re.sub(r'[^A-Za-z0-9_.-]+', '_', p.path)}.png"
         fig.savefig(path, dpi=90)
         plt.close(fig)
