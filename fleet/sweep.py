@@ -110,9 +110,13 @@ class SweepDir:
         except ImportError:                      # not POSIX: no lock
             pass
         self.head = [*HEAD, *(p.path for p in grid.params)]
-        self._definition(grid)
         self.rows_path = self.path / "rows.csv"
-        self.columns, self.done = self._read_rows()
+        try:
+            self._definition(grid)
+            self.columns, self.done = self._read_rows()
+        except BaseException:
+            self._lock.close()
+            raise
         self._rows = open(self.rows_path, "a", newline="")     # noqa: SIM115 (appended run by run, closed by close())
         self._failed = open(self.path / "failed.jsonl", "w")   # noqa: SIM115
 
@@ -341,9 +345,10 @@ class SweepReport:
 
 def run_sweep(grid: Grid, out, *, workers: int | None = None, scheduler: str | None = None, retries: int = 2,
               progress: bool | None = None, on_row=None, timeout_s: float | None = None) -> SweepReport:
-    """Run every run of ``grid`` not yet in ``out``'s rows.csv; ``on_row(n)`` after the n-th row of this
-    invocation. ``progress``: None on a terminal (one redrawn line) and else lines every 5 %, False
-    none. ``timeout_s`` bounds the whole (an executor's TimeoutError)."""
+    """Run every run of ``grid`` not yet in ``out``'s rows.csv, on a local pool of ``workers`` (default
+    ``os.cpu_count()``) or on the Dask ``scheduler``; ``on_row(n)`` after the n-th row of this invocation.
+    ``progress``: None for the redrawn line on a terminal and a line every 5 % otherwise, True for the
+    redrawn line, False for none. ``timeout_s`` bounds a pool's or Dask's whole (TimeoutError)."""
     d = SweepDir(out, grid)
     runs = grid.runs()
     todo = [r for r in runs if r.key not in d.done]

@@ -24,7 +24,7 @@ import pytest
 from fleet.metrics import compute_metrics
 from fleet.scenario import load_scenario
 from fleet.sim import simulate
-from fleet.sweep import Progress, flatten, run_sweep
+from fleet.sweep import Progress, SweepDir, flatten, run_sweep
 from fleet.sweepgrid import parse_param, parse_path, plan
 from mpf_outer.errors import ConfigError, MpfError
 
@@ -265,6 +265,31 @@ def test_an_interrupted_sweep_resumes(small, tmp_path):
     assert sorted(_by_key(_rows(tmp_path))) == sorted(r.key for r in grid.runs())
 
 
+def test_a_run_that_raises_is_reported_and_the_next_sweep_runs_it(small, tmp_path, monkeypatch):
+    import json
+
+    import fleet.sweep
+    real = fleet.sweep.run_one
+
+    def flaky(fleet_dict, seed):
+        if seed == 2 and fleet_dict["controller"]["k_c"] == 0.2:
+            raise FloatingPointError("diverged")
+        return real(fleet_dict, seed)
+
+    grid = plan(small, ["controller.k_c=0.05,0.2"], range(1, 4))                       # 6 runs
+    monkeypatch.setattr(fleet.sweep, "run_one", flaky)
+    first = run_sweep(grid, tmp_path, workers=1, progress=False)
+    assert (first.done, len(first.failed)) == (5, 1) and "FloatingPointError: diverged" in first.failed[0][1]
+    (rec,) = [json.loads(x) for x in (tmp_path / "failed.jsonl").read_text().splitlines()]
+    assert (rec["seed"], rec["cell"], rec["error"]) == (2, {"controller.k_c": "0.2"}, "FloatingPointError: diverged")
+    assert len(_rows(tmp_path)) == 5
+    monkeypatch.setattr(fleet.sweep, "run_one", real)
+    again = run_sweep(grid, tmp_path, workers=1, progress=False)
+    assert (again.skipped, again.done, again.failed) == (5, 1, [])
+    assert sorted(_by_key(_rows(tmp_path))) == sorted(r.key for r in grid.runs())
+    assert (tmp_path / "failed.jsonl").read_text() == ""
+
+
 def test_another_sweep_in_the_same_directory_is_refused(small, tmp_path):
     out = tmp_path / "out"
     run_sweep(plan(small, ["controller.k_c=0.05,0.2"], range(1, 2)), out, workers=1, progress=False)
@@ -284,6 +309,14 @@ def test_another_sweep_in_the_same_directory_is_refused(small, tmp_path):
         run_sweep(plan(str(other / "small.toml"), ["controller.k_c=0.05"], range(1, 2)), other / "o", workers=1,
                   progress=False)
     assert (out / "rows.csv").read_text() == rows
+    same = plan(small, ["controller.k_c=0.05,0.2"], range(1, 2))
+    holder = SweepDir(out, same)                        # a sweep still writing there
+    try:
+        with pytest.raises(MpfError, match="another sweep is writing this directory"):
+            run_sweep(same, out, workers=1, progress=False)
+    finally:
+        holder.close()
+    assert run_sweep(same, out, workers=1, progress=False).skipped == 2
 
 
 # -- the command line -------------------------------------------------------------------------
