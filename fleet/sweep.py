@@ -19,16 +19,16 @@ wherever it runs. Every cell is validated by the project's loader before anythin
 * ``rows.csv``: one row per finished run, appended and flushed as each finishes: ``run`` (the run's
   key, a hash of the base file, the duration, the cell's values and the seed), ``seed``, one column
   per parameter, then every metric of ``fleet.metrics.compute_metrics`` flattened
-  (``vehicles.2.mpf_error_p95_m``; the run's own set-up, scenario name, seed, duration and
-  transient, is in sweep.json, not repeated). ``wall_s`` is the one column that is not a function of
+  (``vehicles.2.mpf_error_p95_m``; the run's own set-up, its scenario name, duration and transient,
+  follows from sweep.json and is not repeated). ``wall_s`` is the one column that is not a function of
   the run's inputs. A rerun skips the runs whose key is in it, and a run is written once however
   often an executor delivers it;
 * ``failed.jsonl``: the runs of the last invocation that raised (retried by the next);
 * ``sweep-<parameter>.png``: each metric against each swept parameter, median and 5-95 % band over
   the seeds and the other parameters (``fleet.sweepplot``; needs the ``plot`` extra).
 
-Executors: a local process pool (``--workers``, default ``os.cpu_count()``), or a Dask distributed cluster (``--scheduler``; the ``sweep`` extra), whose workers
-must have this package installed. A worker lost mid-run is Dask's to handle: the scheduler re-runs
+Executors: a local process pool (``--workers``, default ``os.cpu_count()``), or a Dask distributed
+cluster (``--scheduler``; the ``sweep`` extra), whose workers must have this package installed. A worker lost mid-run is Dask's to handle: the scheduler re-runs
 its tasks (``distributed.scheduler.allowed-failures``, the cluster's setting), and ``--retries``
 re-runs a task that raised.
 """

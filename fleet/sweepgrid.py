@@ -286,7 +286,7 @@ def plan(base: str, param_specs, seeds, duration_s: float | None = None) -> Grid
         values.append(cell)
     seeds = tuple(seeds)
     if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
-        raise ConfigError(f"seeds: one or more integers >= 0, got {list(seeds)}")
+        raise ConfigError(f"--seeds: one or more seeds (integers >= 0), got {list(seeds)}")
     return Grid(str(base), sha, fleet, params, seeds, duration_s, tuple(cells), tuple(values))
 
 

@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -71,8 +72,8 @@ def _by_key(rows) -> dict:
 @pytest.fixture(scope="module")
 def dask_cluster():
     """A 2-worker LocalCluster (processes, one thread each) and a client of the tests' own, shared by the
-    Dask tests (a cluster's start is most of their time), closed however they end. A test that kills
-    a worker waits for the nanny's new one before it returns."""
+    Dask tests (a cluster's start is most of their time), closed however they end. After the worker
+    kill the nanny starts a new worker; a test that needs two waits for them."""
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0") as cluster, \
@@ -197,7 +198,7 @@ def test_a_row_per_run_with_the_simulations_own_metrics(local_3x4x5, small):
 def test_the_local_pool_and_a_dask_cluster_give_identical_rows(local_3x4x5, dask_cluster, tmp_path):
     grid, local_out, _ = local_3x4x5
     cluster, client = dask_cluster
-    assert len(client.scheduler_info()["workers"]) == 2
+    client.wait_for_workers(2, timeout=60)          # after the worker-kill test, the nanny's new one too
     report = run_sweep(grid, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False,
                        timeout_s=BOUND_S)
     assert (report.done, report.failed) == (60, [])
@@ -224,8 +225,10 @@ def test_a_dask_worker_killed_mid_sweep(small, dask_cluster, tmp_path):
     (victim, _pid), = killed.items()
     assert (report.done, report.failed) == (24, [])
     assert sorted(_by_key(_rows(tmp_path / "out"))) == sorted(r.key for r in grid.runs())
-    client.wait_for_workers(2, timeout=60)          # the nanny's new worker, for the next test
-    assert victim not in client.scheduler_info()["workers"]         # a new process, a new address
+    deadline = time.monotonic() + 60.0              # bounded; the sweep's end does not wait for the scheduler
+    while victim in client.scheduler_info()["workers"] and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert victim not in client.scheduler_info()["workers"]         # gone: the nanny's new one has a new address
 
 
 # -- resuming --------------------------------------------------------------------------------
@@ -321,19 +324,29 @@ def test_another_sweep_in_the_same_directory_is_refused(small, tmp_path):
 
 # -- the command line -------------------------------------------------------------------------
 
+def test_without_matplotlib_the_sweep_says_so_and_draws_nothing(small, tmp_path, monkeypatch, capsys):
+    from fleet.cli import main as fleet_main
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)          # import matplotlib: ImportError
+    rc = fleet_main(["sweep", small, "--param", "controller.k_c=0.05,0.2", "--seeds", "1", "--workers", "1",
+                     "--out", str(tmp_path), "--no-progress"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "no plots: matplotlib is not installed (the 'plot' extra" in out
+    assert len(_rows(tmp_path)) == 2 and not list(tmp_path.glob("*.png"))
+
+
 def test_cli_end_to_end(small, tmp_path):
     out = tmp_path / "campaign"
-    argv = [sys.executable, "-m", "fleet.cli", "sweep", small, "--param", "environment.current.speed_ms=0.25:0.75:3",
-            "--param", "vehicles[1].controller.k_c=0.05,0.2", "--seeds", "2", "--duration", "8",
-            "--out", str(out), "--workers", "2"]
+    argv = [sys.executable, "-m", "fleet.cli", "sweep", small, "--param", "vehicles[1].controller.k_c=0.05,0.2",
+            "--seeds", "3", "--duration", "8", "--out", str(out), "--workers", "2"]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     r = subprocess.run(argv, capture_output=True, text=True, timeout=180, check=False, cwd=ROOT, env=env)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "6 cell(s) x 2 seed(s) = 12 runs" in r.stdout
-    assert "sweep: 12/12 runs (100 %)" in r.stderr                         # the progress, not a terminal
+    assert "2 cell(s) x 3 seed(s) = 6 runs" in r.stdout
+    assert "sweep: 6/6 runs (100 %)" in r.stderr                           # the progress, not a terminal
     assert "vehicles[1].controller.k_c" in r.stdout and "err rms [m]" in r.stdout        # the summary
     rows = _rows(out)
-    assert len(_by_key(rows)) == 12 and {x["seed"] for x in rows} == {"1", "2"}
-    for name in ("sweep-environment.current.speed_ms.png", "sweep-vehicles_1_.controller.k_c.png"):
-        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert len(_by_key(rows)) == 6 and {(x["vehicles[1].controller.k_c"], x["seed"]) for x in rows} == \
+        set(itertools.product(["0.05", "0.2"], ["1", "2", "3"]))
+    assert (out / "sweep-vehicles_1_.controller.k_c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert {p.name for p in out.iterdir()} >= {"sweep.json", "fleet.toml", "rows.csv", "failed.jsonl"}
