@@ -264,6 +264,33 @@ def _pool_context():
     return ctx
 
 
+def _die_with_parent(parent_pid: int | None) -> None:
+    """A pool process's first act: SIGTERM when its parent dies (Linux ``PR_SET_PDEATHSIG``, as
+    ``mpf_outer.lifeline``'s children ask), its parent being the driver or the fork server, which
+    leaves with the driver. A driver killed outright (SIGKILL, a CI timeout) left its forked workers
+    running, then waiting for runs that never come, for good. ``parent_pid``: the driver's, for a
+    forked process, which stops at once if the driver has gone before it asked.
+
+    SIGTERM gets its default action back: a forked process inherits ``mpf-fleet``'s handler, which
+    raises KeyboardInterrupt, and the pool's worker loop takes that for the run's error, reports it
+    to nobody and waits for the next run."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    from mpf_outer.lifeline import PR_SET_PDEATHSIG
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def run_local(runs: list, workers: int, deliver, timeout_s: float | None = None) -> None:
     """Every run on a pool of ``workers`` processes (:func:`_pool_context`; in this process for one worker),
     ``deliver(run, metrics_or_exception)`` as each finishes."""
@@ -278,7 +305,10 @@ def run_local(runs: list, workers: int, deliver, timeout_s: float | None = None)
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context()) as pool:
+    ctx = _pool_context()
+    parent = os.getpid() if ctx.get_start_method() == "fork" else None
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_die_with_parent,
+                             initargs=(parent,)) as pool:
         futures = {pool.submit(run_one, r.fleet, r.seed): r for r in runs}
         try:
             for f in as_completed(futures, timeout=timeout_s):

@@ -293,6 +293,47 @@ def test_a_run_that_raises_is_reported_and_the_next_sweep_runs_it(small, tmp_pat
     assert (tmp_path / "failed.jsonl").read_text() == ""
 
 
+def test_a_sweep_killed_outright_leaves_whole_rows_and_no_process(small, tmp_path):
+    """SIGKILL to `mpf-fleet sweep` once 2 rows are in: its pool's processes go too (they used to
+    wait for runs for good), and rows.csv holds whole rows, each once, that a rerun would skip."""
+    from mpf_outer.lifeline import child_env
+    from tests.procs import Procs, processes_mentioning
+
+    out = tmp_path / "killed"
+    params = ["controller.k_c=0.05,0.1,0.2"]
+    argv = ["-m", "fleet.cli", "sweep", small, "--param", params[0], "--seeds", "20", "--duration", "60",
+            "--out", str(out), "--workers", "2", "--no-plots", "--no-progress"]         # 60 runs, ~10 s
+    env = child_env(dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])))
+    with Procs() as procs:
+        p = procs.start("sweep", argv, cwd=ROOT, env=env)
+        deadline = time.monotonic() + BOUND_S
+        while not ((out / "rows.csv").is_file() and (out / "rows.csv").read_text().count("\n") >= 3):
+            assert p.poll() is None and time.monotonic() < deadline, procs.wait("sweep", 10)
+            time.sleep(0.02)
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(timeout=30)
+        grid = plan(small, params, range(1, 21), duration_s=60.0)
+        deadline = time.monotonic() + 30.0          # the pool's processes hold the directory's lock till they go
+        while True:
+            try:
+                d = SweepDir(out, grid)             # what a rerun opens first
+                break
+            except MpfError:
+                assert time.monotonic() < deadline, processes_mentioning(str(out))
+                time.sleep(0.1)
+        try:
+            while processes_mentioning(str(out)) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert processes_mentioning(str(out)) == []
+            text = (out / "rows.csv").read_text()
+            rows = _rows(out)
+            assert text.endswith("\n") and 2 <= len(rows) < 60
+            assert all(None not in r.values() and len(r) == len(rows[0]) for r in rows)
+            assert d.done == set(_by_key(rows))     # a rerun would skip these
+        finally:
+            d.close()
+
+
 def test_another_sweep_in_the_same_directory_is_refused(small, tmp_path):
     out = tmp_path / "out"
     run_sweep(plan(small, ["controller.k_c=0.05,0.2"], range(1, 2)), out, workers=1, progress=False)
