@@ -348,17 +348,30 @@ def run_dask(runs: list, scheduler: str, deliver, retries: int = 2, timeout_s: f
         futures = client.map(run_one, [r.fleet for r in runs], [r.seed for r in runs], key=list(by_key),
                              retries=retries, pure=False)
         try:
-            for f in as_completed(futures, timeout=timeout_s):
-                try:
-                    m = f.result()
-                except Exception as exc:    # noqa: BLE001 (the task's own error, or KilledWorker past allowed-failures)
-                    m = exc
-                deliver(by_key[f.key], m)
-                f.release()
+            _deliver_as_completed(as_completed(futures, timeout=timeout_s, loop=client.loop), by_key, deliver)
         finally:
             client.cancel(futures)
     finally:
         client.close()
+
+
+def _deliver_as_completed(done, by_key: dict, deliver, tries: int = 3) -> None:
+    """``deliver`` each future of the ``distributed.as_completed`` ``done`` as it finishes. A result lost
+    between its task's end and its fetch (its worker killed: the scheduler computes it again) is waited
+    for again, up to ``tries`` times; a task's own error (or KilledWorker past allowed-failures) is
+    delivered as the run's."""
+    lost: dict = {}
+    for f in done:
+        try:
+            m = f.result()
+        except Exception as exc:            # noqa: BLE001 (a run's error, or its result lost in transit)
+            if f.status != "error" and lost.get(f.key, 0) < tries:
+                lost[f.key] = lost.get(f.key, 0) + 1
+                done.add(f)
+                continue
+            m = exc
+        deliver(by_key[f.key], m)
+        f.release()
 
 
 # -- the driver --------------------------------------------------------------------------

@@ -69,11 +69,10 @@ def _by_key(rows) -> dict:
     return {r["run"]: {k: v for k, v in r.items() if k != "wall_s"} for r in rows}
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def dask_cluster():
-    """A 2-worker LocalCluster (processes, one thread each) and a client of the tests' own, shared by the
-    Dask tests (a cluster's start is most of their time), closed however they end. After the worker
-    kill the nanny starts a new worker; a test that needs two waits for them."""
+    """A 2-worker LocalCluster (processes, one thread each) and a client of the test's own, closed however
+    the test ends; one per test, so that no test sees another's killed worker."""
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0") as cluster, \
@@ -198,7 +197,7 @@ def test_a_row_per_run_with_the_simulations_own_metrics(local_3x4x5, small):
 def test_the_local_pool_and_a_dask_cluster_give_identical_rows(local_3x4x5, dask_cluster, tmp_path):
     grid, local_out, _ = local_3x4x5
     cluster, client = dask_cluster
-    client.wait_for_workers(2, timeout=60)          # after the worker-kill test, the nanny's new one too
+    assert len(client.scheduler_info()["workers"]) == 2
     report = run_sweep(grid, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False,
                        timeout_s=BOUND_S)
     assert (report.done, report.failed) == (60, [])
@@ -206,7 +205,8 @@ def test_the_local_pool_and_a_dask_cluster_give_identical_rows(local_3x4x5, dask
 
 
 def test_a_dask_worker_killed_mid_sweep(small, dask_cluster, tmp_path):
-    """SIGKILL to a worker holding a task once 4 rows are in: every run still there exactly once."""
+    """SIGKILL to a worker holding a task once 4 rows are in (of those, the one holding the most results
+    not yet fetched): every run still there exactly once."""
     grid = plan(small, GRID, range(1, 3), duration_s=12.0)            # 24 runs
     cluster, client = dask_cluster
     pids = client.run(os.getpid)
@@ -215,7 +215,8 @@ def test_a_dask_worker_killed_mid_sweep(small, dask_cluster, tmp_path):
 
     def on_row(n):
         if n >= 4 and not killed:
-            busy = [w for w, keys in client.processing().items() if keys]
+            held = client.has_what()
+            busy = sorted((w for w, keys in client.processing().items() if keys), key=lambda w: -len(held.get(w, ())))
             if busy:                        # else at the next row
                 killed[busy[0]] = pids[busy[0]]
                 os.kill(pids[busy[0]], signal.SIGKILL)
