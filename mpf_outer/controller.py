@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,14 +46,17 @@ from .paths import Path
 MAX_STEP_S = 1.0
 
 
-@dataclass(frozen=True, slots=True)
-class Setpoint:
+class Setpoint(NamedTuple):
     """What the controller asks of the inner loop, and why.
 
     ``speed_ms`` and ``rates_rads`` are the applied (saturated) commands:
     ``rates_rads`` is ``(r,)`` in 2D and ``(p, q, r)`` body FRD in 3D.
     ``mode`` is ``"law"``, ``"turning"`` (Remark 4.1), ``"no_target"`` or
     ``"invalid_input"`` (the last two command a stop).
+
+    Immutable like the frozen dataclass it was, read by attribute only; a NamedTuple because
+    one is built every step and a 15-field frozen dataclass cost ~3 us of the 2D step's ~20
+    (issue 13), a NamedTuple under 1 us.
     """
 
     t: float
@@ -88,6 +92,23 @@ class TargetInput:
 
 def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
+
+
+def _planar_pose(t: float, pos_ned_m, R):
+    """``(x, y, c, s)`` of a planar pose, ``pos`` of shape (2,) and ``R = [[c, -s], [s, c]]`` of
+    shape (2, 2), or None when a shape is wrong or any number (``t`` too) is not finite.
+
+    One finite check on the sum (cheaper than one per number): a NaN or an infinity anywhere
+    makes the sum non-finite, and so does an overflow, which is refused as well."""
+    pos = np.asarray(pos_ned_m, dtype=float)
+    R = np.asarray(R, dtype=float)
+    if pos.shape != (2,) or R.shape != (2, 2):
+        return None
+    x, y = pos.tolist()
+    (c, r01), (s, r11) = R.tolist()
+    if not math.isfinite(t + x + y + c + r01 + s + r11):
+        return None
+    return x, y, c, s
 
 
 class CmpfController:
@@ -183,6 +204,8 @@ class CmpfController:
     # -- the step ------------------------------------------------------------
     def step(self, t: float, pos_ned_m, R, target: TargetInput | None) -> Setpoint:
         """One control step at time ``t`` for the vehicle pose ``(pos_ned_m, R)``."""
+        if self._planar:
+            return self._step_planar(t, pos_ned_m, R, target)
         cfg = self.config
         n = cfg.dim
         pos = np.asarray(pos_ned_m, dtype=float)
@@ -194,30 +217,15 @@ class CmpfController:
         if target is None:
             self._t_prev = None  # the next valid step starts afresh
             return self._stop(t, "no_target")
-        if self._planar:
-            target_f = self._planar_target(target)
-            if target_f is None:
-                self.invalid_inputs += 1
-                return self._stop(t, "invalid_input")
-        else:
-            p_t, R_t, v_t, w_t = self._lift_target(target)
-            if p_t is None:
-                self.invalid_inputs += 1
-                return self._stop(t, "invalid_input")
+        p_t, R_t, v_t, w_t = self._lift_target(target)
+        if p_t is None:
+            self.invalid_inputs += 1
+            return self._stop(t, "invalid_input")
 
         # 1-2. integrate gamma (6) and the observers (15)-(16) over the last step.
-        dt = 0.0 if self._t_prev is None else t - self._t_prev
-        if dt < 0.0:
-            dt = 0.0
+        dt = self._advance(t)
         if self.observer is not None:
-            if dt > MAX_STEP_S or self._t_prev is None:
-                self.observer.reset()
             self.observer.update(pos, R, self._applied_speed, self._applied_rates, dt)
-        self.gamma += self._gamma_dot * min(dt, MAX_STEP_S)
-        self._t_prev = t
-
-        if self._planar:
-            return self._step_planar(t, pos, R, target_f, dt)
 
         # 3. path, MPF error (3), (5); corrections (21), (23), consensus (24); gamma_dot (6)-(7).
         p_path, grad = self.path.evaluate(self.gamma)
@@ -253,31 +261,51 @@ class CmpfController:
             d_w_hat_rads=tuple(obs.d_w_rads.tolist()) if obs else (),
         )
 
-    def _step_planar(self, t: float, pos: np.ndarray, R: np.ndarray, target_f: tuple, dt: float) -> Setpoint:
-        """Steps 3-5 for n = 2: the planar forms of the same equations, on floats.
+    def _advance(self, t: float) -> float:
+        """Steps 1-2's bookkeeping: the time since the last step (0 on the first, never negative), the
+        observer reset after a gap, and gamma integrated over at most MAX_STEP_S (6)."""
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        if dt < 0.0:
+            dt = 0.0
+        if self.observer is not None and (dt > MAX_STEP_S or self._t_prev is None):
+            self.observer.reset()
+        self.gamma += self._gamma_dot * min(dt, MAX_STEP_S)
+        self._t_prev = t
+        return dt
 
-        ``target_f`` is the target as :meth:`_planar_target` gives it; ``dt`` the time since the
-        last step (for the slew limits).
-        """
+    def _step_planar(self, t: float, pos_ned_m, R, target: TargetInput | None) -> Setpoint:
+        """The step for n = 2: the planar forms of the same equations, on floats."""
+        pose = _planar_pose(t, pos_ned_m, R)
+        if pose is None:
+            self.invalid_inputs += 1
+            return self._stop(t, "invalid_input")
+        if target is None:
+            self._t_prev = None  # the next valid step starts afresh
+            return self._stop(t, "no_target")
+        target_f = self._planar_target(target)
+        if target_f is None:
+            self.invalid_inputs += 1
+            return self._stop(t, "invalid_input")
+        x, y, c, s = pose                                  # R = [[c, -s], [s, c]]
         cfg = self.config
+        # 1-2. integrate gamma (6) and the observers (15)-(16) over the last step.
+        dt = self._advance(t)
+        obs = self.observer
+        if obs is not None:
+            obs.update_planar(x, y, math.atan2(s, c), self._applied_speed, self._applied_rates[0], dt)
         e1, e2 = cfg.epsilon_m
-        x, y = pos.tolist()
-        (c, _), (s, _) = R.tolist()                        # R = [[c, -s], [s, c]]
         x_t, y_t, v_tn, v_te, yaw_t, w_t = target_f
         ct, st = math.cos(yaw_t), math.sin(yaw_t)
-        p_path, grad = self.path.evaluate(self.gamma)
-        ppx, ppy = p_path.tolist()
-        gx, gy = grad.tolist()
+        ppx, ppy, gx, gy = self.path.evaluate_planar(self.gamma)
         # 3. MPF error (3), (5); corrections (21), (23), consensus (24); gamma_dot (6)-(7).
         ex, ey = law.planar_mpf_error(x, y, c, s, e1, e2, x_t, y_t, ct, st, ppx, ppy)
         _, g_e = coord.planar_error_correction(ex, ey, c, s, ct, st, gx, gy, cfg.k_e, cfg.eta_sat_m)
         g_w = coord.planar_rotation_correction(ppx, ppy, gx, gy, w_t)
-        v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
+        v_r = coord.consensus(self.gamma, self.neighbours.gammas(t), cfg.k_c, self._period)
         gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
         # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).
         ffx, ffy = law.planar_feedforward(c, s, ct, st, v_tn, v_te, w_t, ppx, ppy, gx, gy, gamma_dot)
         wx, wy = law.planar_sliding_term(ex, ey, cfg.rho_ms, cfg.eps_w_m)
-        obs = self.observer
         if obs is not None:
             dvn, dve = obs.d_v
             dw = obs.d_w[0]
@@ -290,28 +318,21 @@ class CmpfController:
             self.invalid_inputs += 1
             return self._stop(t, "invalid_input")
         # 5. turning manoeuvre (Remark 4.1) and saturation.
-        speed, rates, mode, saturated = self._limit(v_law, (r_law,), ey, dt)
+        speed, rate, mode, saturated = self._limit_planar(v_law, r_law, ey, dt)
+        rates = (rate,)
         self._gamma_dot = gamma_dot
         self._applied_speed = speed
         self._applied_rates = rates
         self.steps += 1
-        return Setpoint(
-            t=t, speed_ms=speed, rates_rads=rates, mode=mode, saturated=saturated,
-            law_speed_ms=v_law, law_rates_rads=(r_law,), e_body_m=(ex, ey),
-            gamma=self.gamma, gamma_dot=gamma_dot, v_r=v_r, g_e=g_e, g_w=g_w,
-            d_v_hat_ned_ms=(dvn, dve) if obs else (), d_w_hat_rads=(dw,) if obs else (),
-        )
+        return Setpoint(t, speed, rates, mode, saturated, v_law, (r_law,), (ex, ey), self.gamma, gamma_dot,
+                        v_r, g_e, g_w, (dvn, dve) if obs else (), (dw,) if obs else ())
 
-    def _limit(self, v_law: float, rates_law, e_y: float, dt: float):
-        """Remark 4.1 with hysteresis, saturation to the limits, then the commands' slew limits.
-
-        The manoeuvre is entered when the law asks less than ``-turn_enter_ms`` and left when it
-        asks more than ``turn_exit_ms``; in between the law's speed is clamped to
-        ``speed_min_ms``. The applied commands move from the last ones by at most
-        ``speed_slew_ms2 * dt`` and ``rate_slew_rads2 * dt`` (after a reset, from rest)."""
+    def _turn_mode(self, v_law: float, e_y: float) -> None:
+        """Remark 4.1 with hysteresis: enter the turning manoeuvre when the law asks less than
+        ``-turn_enter_ms``, leave it when it asks more than ``turn_exit_ms``; the turn's direction
+        is ``-sgn(e_y - eps_2)``, flipped only beyond ``turn_flip_m``."""
         lim = self.config.limits
-        eps2 = self.config.epsilon_m[1]
-        lateral = e_y - eps2  # < 0: the virtual point is to starboard
+        lateral = e_y - self.config.epsilon_m[1]  # < 0: the virtual point is to starboard
         rule_dir = -1.0 if lateral >= 0.0 else 1.0  # -sgn(lateral), sgn(0) = +1
         if self._turning:
             if v_law > lim.turn_exit_ms:
@@ -321,6 +342,35 @@ class CmpfController:
         elif v_law < -lim.turn_enter_ms:
             self._turning = True
             self._turn_dir = rule_dir
+
+    def _limit_planar(self, v_law: float, r_law: float, e_y: float, dt: float):
+        """:meth:`_limit` for one rate, on floats: ``(speed, rate, mode, saturated)``."""
+        self._turn_mode(v_law, e_y)
+        lim = self.config.limits
+        rmax = lim.rate_max_rads
+        if self._turning:
+            rate = self._turn_dir * lim.turn_rate_rads
+            speed, mode, saturated = lim.turn_speed_ms, "turning", True
+        else:
+            rate = _clamp(r_law, -rmax, rmax)
+            speed = _clamp(v_law, lim.speed_min_ms, lim.speed_max_ms)
+            saturated = speed != v_law or abs(r_law) > rmax
+            mode = "law"
+        dv, dr = lim.speed_slew_ms2 * dt, lim.rate_slew_rads2 * dt
+        slewed = _clamp(speed, self._applied_speed - dv, self._applied_speed + dv)
+        a = self._applied_rates[0]
+        rate_out = _clamp(rate, a - dr, a + dr)
+        return slewed, rate_out, mode, saturated or slewed != speed or rate_out != rate
+
+    def _limit(self, v_law: float, rates_law, e_y: float, dt: float):
+        """Remark 4.1 with hysteresis, saturation to the limits, then the commands' slew limits.
+
+        The manoeuvre is entered when the law asks less than ``-turn_enter_ms`` and left when it
+        asks more than ``turn_exit_ms``; in between the law's speed is clamped to
+        ``speed_min_ms``. The applied commands move from the last ones by at most
+        ``speed_slew_ms2 * dt`` and ``rate_slew_rads2 * dt`` (after a reset, from rest)."""
+        self._turn_mode(v_law, e_y)
+        lim = self.config.limits
         rmax = lim.rate_max_rads
         rates = [_clamp(float(r), -rmax, rmax) for r in rates_law]
         if self._turning:

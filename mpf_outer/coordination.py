@@ -149,6 +149,12 @@ class NeighbourTable:
                 out[j] = n.gamma + n.gamma_rate * max(age, 0.0)
         return out
 
+    def gammas(self, t: float) -> list:
+        """The values of :meth:`estimates` in the same order, as a list (what (24) sums, every step)."""
+        timeout = self.timeout_s
+        return [n.gamma + n.gamma_rate * max(t - n.t_stamp, 0.0)
+                for n in self._table.values() if t - n.t_stamp <= timeout]
+
     def clear(self) -> None:
         self._table.clear()
 

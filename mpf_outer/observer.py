@@ -38,7 +38,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from .geometry import so3_exp, wrap_pi
+from .geometry import rot2, so3_exp, wrap_pi
 
 
 class SecondOrderAxis:
@@ -113,7 +113,8 @@ class DisturbanceObserver:
         self.R_hat = np.eye(self.dim)
         self.d_w = [0.0] * (1 if self.dim == 2 else 3)
         self._last_pos = None
-        self._last_R = None
+        self._last_R = None   # 3D: the last pose's rotation
+        self._last_yaw = 0.0  # 2D: the last pose's heading (the planar step keeps no rotation)
 
     @property
     def d_v_ned_ms(self) -> np.ndarray:
@@ -131,6 +132,7 @@ class DisturbanceObserver:
         self.yaw_hat = math.atan2(R[1][0], R[0][0])
         self._last_pos = list(self.pos_hat)
         self._last_R = self.R_hat.copy()
+        self._last_yaw = self.yaw_hat
         self.initialised = True
 
     # -- integration ---------------------------------------------------------
@@ -141,6 +143,11 @@ class DisturbanceObserver:
         were actually applied over that step (after the turning manoeuvre and
         saturation), the ``v`` and ``w`` of (15)-(16).
         """
+        if self.dim == 2:
+            rate = applied_rates_rads[0] if hasattr(applied_rates_rads, "__len__") else applied_rates_rads
+            x, y = (float(v) for v in pos_ned_m)
+            self.update_planar(x, y, math.atan2(float(R[1][0]), float(R[0][0])), applied_speed_ms, float(rate), dt)
+            return
         if not self.initialised:
             self.initialise(pos_ned_m, R)
             return
@@ -148,27 +155,40 @@ class DisturbanceObserver:
             return
         pos = [float(x) for x in pos_ned_m]
         last = self._last_pos
-        if self.dim == 2:
-            yaw_prev = math.atan2(float(self._last_R[1][0]), float(self._last_R[0][0]))
-            yaw_now = math.atan2(float(R[1][0]), float(R[0][0]))
-            yaw_mid = yaw_prev + 0.5 * wrap_pi(yaw_now - yaw_prev)
-            Rv = (math.cos(yaw_mid) * applied_speed_ms, math.sin(yaw_mid) * applied_speed_ms)
-        else:
-            Rv = tuple((0.5 * (np.asarray(R)[:, 0] + self._last_R[:, 0]) * applied_speed_ms).tolist())
+        Rv = tuple((0.5 * (np.asarray(R)[:, 0] + self._last_R[:, 0]) * applied_speed_ms).tolist())
         # (15), axis by axis, the measurement moving linearly over the step.
         for i, axis in enumerate(self._axes):
             self.pos_hat[i], self.d_v[i] = axis.step(self.pos_hat[i], self.d_v[i], last[i], pos[i], Rv[i], dt)
-        if self.dim == 2:
-            rate = applied_rates_rads[0] if hasattr(applied_rates_rads, "__len__") else applied_rates_rads
-            # (16) with the innovation wrapped: re-base the measurements next to psi_hat.
-            psi0 = self.yaw_hat + wrap_pi(yaw_prev - self.yaw_hat)
-            psi1 = psi0 + wrap_pi(yaw_now - yaw_prev)
-            yaw_hat, d_w = self._yaw_axis.step(self.yaw_hat, self.d_w[0], psi0, psi1, float(rate), dt)
-            self.yaw_hat, self.d_w = wrap_pi(float(yaw_hat)), [float(d_w)]
-        else:
-            self._update_attitude(np.asarray(R, dtype=float), np.asarray(applied_rates_rads, dtype=float), dt)
+        self._update_attitude(np.asarray(R, dtype=float), np.asarray(applied_rates_rads, dtype=float), dt)
         self._last_pos = pos
         self._last_R = np.array(R, dtype=float)
+
+    def update_planar(self, x: float, y: float, yaw_rad: float, applied_speed_ms: float, applied_rate_rads: float,
+                      dt: float) -> None:
+        """:meth:`update` for n = 2 on floats (what the planar control step calls): the pose
+        ``(x, y)`` NED with heading ``yaw_rad``, the applied speed and yaw rate."""
+        if not self.initialised:
+            self.initialise((x, y), rot2(yaw_rad))
+            self.yaw_hat = self._last_yaw = yaw_rad  # the heading as given, not atan2 of rot2's
+            return
+        if dt <= 0.0:
+            return
+        yaw_prev = self._last_yaw  # = atan2 of the last pose's R, computed when it came
+        yaw_now = yaw_rad
+        yaw_mid = yaw_prev + 0.5 * wrap_pi(yaw_now - yaw_prev)
+        v = applied_speed_ms
+        ax, ay = self._axes
+        last_x, last_y = self._last_pos
+        # (15), axis by axis, the measurement moving linearly over the step; R v at the mid-step heading.
+        self.pos_hat[0], self.d_v[0] = ax.step(self.pos_hat[0], self.d_v[0], last_x, x, math.cos(yaw_mid) * v, dt)
+        self.pos_hat[1], self.d_v[1] = ay.step(self.pos_hat[1], self.d_v[1], last_y, y, math.sin(yaw_mid) * v, dt)
+        # (16) with the innovation wrapped: re-base the measurements next to psi_hat.
+        psi0 = self.yaw_hat + wrap_pi(yaw_prev - self.yaw_hat)
+        psi1 = psi0 + wrap_pi(yaw_now - yaw_prev)
+        yaw_hat, d_w = self._yaw_axis.step(self.yaw_hat, self.d_w[0], psi0, psi1, applied_rate_rads, dt)
+        self.yaw_hat, self.d_w = wrap_pi(yaw_hat), [d_w]
+        self._last_pos = [x, y]
+        self._last_yaw = yaw_now  # (in 2D the yaw stands for _last_R, which stays the first pose's)
 
     def _update_attitude(self, R: np.ndarray, rates: np.ndarray, dt: float) -> None:
         # SO(3) analogue of (16) (ours), explicit in s over the step.

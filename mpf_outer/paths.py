@@ -119,6 +119,14 @@ class Path(ABC):
         """p_d^t(gamma), shape (dim,)."""
         return self.evaluate(gamma)[0]
 
+    def evaluate_planar(self, gamma: float) -> tuple[float, float, float, float]:
+        """:meth:`evaluate` of a planar path as four floats ``(p_x, p_y, grad_x, grad_y)``, the same
+        numbers (the planar control step's form; a path may override it to skip the arrays)."""
+        p, g = self.evaluate(gamma)
+        px, py = p.tolist()
+        gx, gy = g.tolist()
+        return px, py, gx, gy
+
     def gradient(self, gamma: float) -> np.ndarray:
         """nabla p_d^t(gamma) = d p_d^t / d gamma, shape (dim,)."""
         return self.evaluate(gamma)[1]
@@ -214,6 +222,14 @@ class Circle(Path):
             return np.array((self._cn_m + r * c, self._ce_m + r * s)), np.array((-s, c))
         return (np.array((self._cn_m + r * c, self._ce_m + r * s, self._depth_m)),
                 np.array((-s, c, 0.0)))
+
+    def evaluate_planar(self, gamma: float) -> tuple[float, float, float, float]:
+        if self._depth_m is not None:
+            raise ValueError("evaluate_planar: this circle is 3D (depth_m is set)")
+        angle = gamma * self._inv_radius + self._phase_rad  # (28), as evaluate
+        c, s = math.cos(angle), math.sin(angle)
+        r = self._radius_m
+        return self._cn_m + r * c, self._ce_m + r * s, -s, c
 
 
 class _ArcLengthCurve(Path):
