@@ -244,6 +244,7 @@ pose fixes (the IMM 1.12 m) and 0.49 m with the reported velocity and rate at 0.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import sys
@@ -448,20 +449,24 @@ def predict_mean(x, dt: float, model: str = "ct") -> tuple[float, ...]:
 
 def transition_jacobian(x, dt: float, model: str = "ct") -> np.ndarray:
     """F = d x(dt) / d x(0), the exact Jacobian of :func:`predict_mean`."""
-    F = _EYE.copy()
-    F[IX_N, IX_VN] = F[IX_E, IX_VE] = dt
-    F[IX_YAW, IX_R] = dt
     if model == "cv":
+        F = _EYE.copy()
+        F[IX_N, IX_VN] = F[IX_E, IX_VE] = dt
+        F[IX_YAW, IX_R] = dt
         return F
     vn, ve, r = float(x[IX_VN]), float(x[IX_VE]), float(x[IX_R])
     a, b, da, db = _ct_coefficients(r, dt)
     th = r * dt
     c, s = math.cos(th), math.sin(th)
-    F[IX_N, IX_VN], F[IX_N, IX_VE], F[IX_N, IX_R] = a, -b, da * vn - db * ve
-    F[IX_E, IX_VN], F[IX_E, IX_VE], F[IX_E, IX_R] = b, a, db * vn + da * ve
-    F[IX_VN, IX_VN], F[IX_VN, IX_VE], F[IX_VN, IX_R] = c, -s, dt * (-s * vn - c * ve)
-    F[IX_VE, IX_VN], F[IX_VE, IX_VE], F[IX_VE, IX_R] = s, c, dt * (c * vn - s * ve)
-    return F
+    # rows n, e, psi, v_n, v_e, r; one array from one nested tuple (half the cost of 15 item writes)
+    return np.array((
+        (1.0, 0.0, 0.0, a, -b, da * vn - db * ve),
+        (0.0, 1.0, 0.0, b, a, db * vn + da * ve),
+        (0.0, 0.0, 1.0, 0.0, 0.0, dt),
+        (0.0, 0.0, 0.0, c, -s, dt * (-s * vn - c * ve)),
+        (0.0, 0.0, 0.0, s, c, dt * (c * vn - s * ve)),
+        (0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+    ))
 
 
 def continuous_jacobian(x, model: str = "ct") -> np.ndarray:
@@ -491,7 +496,15 @@ def discrete_process_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarr
     return 0.5 * (Q + Q.T)
 
 
-def process_noise(x, qc_diag, dt: float, model: str = "ct") -> np.ndarray:
+@functools.lru_cache(maxsize=64)
+def _sqrt_psd(qc_diag: tuple) -> np.ndarray:
+    """sqrt of the PSDs on v_n, v_e, r (a filter's constant, so computed once per filter config)."""
+    sq = np.sqrt(np.asarray(qc_diag, dtype=float)[IX_VN:])
+    sq.setflags(write=False)
+    return sq
+
+
+def process_noise(x, qc_diag, dt: float, model: str = "ct", F=None) -> np.ndarray:
     """Q = int_0^dt Phi(dt, s) Qc Phi(dt, s)^T ds along the mean trajectory, by Simpson's rule.
 
     Phi(dt, s) = F(x(s), dt - s) is the exact Jacobian (:func:`transition_jacobian`) of the
@@ -502,19 +515,23 @@ def process_noise(x, qc_diag, dt: float, model: str = "ct") -> np.ndarray:
     ceil(|r| dt / 0.5)) intervals, within 0.8 % of the integral (0.3 % at dt = 1 s).
     Unlike the Van Loan form of :func:`discrete_process_noise` it is linearised along the
     turn rather than at its start, and it is five times cheaper than the 12 x 12 matrix
-    exponential.
+    exponential. ``F``, if given, is ``transition_jacobian(x, dt, model)``, which the EKF has
+    already computed (Simpson's first node, ``Phi(dt, 0)``).
     """
     if dt <= 0.0:
         return np.zeros((DIM_X, DIM_X))
-    sq = np.sqrt(np.asarray(qc_diag, dtype=float)[IX_VN:])  # Qc = (G sq)(G sq)'
+    sq = _sqrt_psd(tuple(qc_diag))  # Qc = (G sq)(G sq)'
     n = 1 if model == "cv" else max(1, math.ceil(dt / 1.25), math.ceil(abs(float(x[IX_R])) * dt / 0.5))
     h = dt / (2 * n)
     # Q = h/3 sum_k w_k B_k B_k' = (h/3) C C' with C = [sqrt(w_k) B_k], B_k = Phi(dt, s_k) G sq
     cols = []
     for k in range(2 * n):
         w = 1.0 if k == 0 else (4.0 if k % 2 else 2.0)  # Simpson weights 1 4 2 4 ... 4 (1 at the end)
-        xs = x if k == 0 else predict_mean(x, k * h, model)
-        cols.append(transition_jacobian(xs, dt - k * h, model)[:, IX_VN:] * (math.sqrt(w) * sq))
+        if k == 0:
+            Phi = transition_jacobian(x, dt, model) if F is None else F
+        else:
+            Phi = transition_jacobian(predict_mean(x, k * h, model), dt - k * h, model)
+        cols.append(Phi[:, IX_VN:] * (math.sqrt(w) * sq))
     C = np.hstack(cols)
     Q = C @ C.T
     Q[IX_VN:, IX_VN:] += np.diag(sq * sq)  # k = 2n: Phi(dt, dt) = I, weight 1
@@ -648,9 +665,11 @@ class _MotionEKF(ExtendedKalmanFilter):
         self.x = np.array(predict_mean(self.x, self.dt, self.model))  # x = f(x, dt), exact
 
     def predict(self, u=0):
-        self.F = transition_jacobian(self.x, self.dt, self.model)  # F = df/dx at x_{k-1}
-        self.Q = process_noise(self.x, self.qc_diag, self.dt, self.model)  # Q = int Phi G Qc G' Phi' ds
-        super().predict(u)  # x = f(x); P = F P F' + Q
+        """filterpy's EKF.predict, line for line, without its copies into x_prior / P_prior (unread)."""
+        F = self.F = transition_jacobian(self.x, self.dt, self.model)  # F = df/dx at x_{k-1}
+        self.Q = process_noise(self.x, self.qc_diag, self.dt, self.model, F)  # Q = int Phi G Qc G' Phi' ds
+        self.predict_x(u)  # x = f(x)
+        self.P = np.dot(F, self.P).dot(F.T) + self.Q  # P = F P F' + Q
         self.x[IX_YAW] = wrap_pi(float(self.x[IX_YAW]))
 
     @property
@@ -711,15 +730,26 @@ class _ModeChain:
         # and no eigenbasis: then the matrix exponential at every step)
         ok = np.all(np.abs(lam.imag) < 1e-12) and np.linalg.cond(self._V) < 1e8
         self._V_inv = np.linalg.inv(self._V) if ok else None
+        self._cache: dict = {}  # dt -> M(dt)
 
     def transition(self, dt: float) -> np.ndarray:
-        """M(dt) = V diag(exp(lambda dt)) V^-1, rows clipped at 0 and renormalised (rounding)."""
-        if self._V_inv is None:
-            M = expm(self.generator * dt)
-        else:
-            M = (self._V * np.exp(self._lam * dt)) @ self._V_inv
-        M = np.maximum(M, 0.0)
-        return M / M.sum(axis=1, keepdims=True)
+        """M(dt) = V diag(exp(lambda dt)) V^-1, rows clipped at 0 and renormalised (rounding).
+
+        Cached on the exact float ``dt`` (the fix intervals repeat, to the bit, a few values
+        over and over), so a cached matrix is the one computed for that ``dt``; read-only."""
+        M = self._cache.get(dt)
+        if M is None:
+            if self._V_inv is None:
+                M = expm(self.generator * dt)
+            else:
+                M = (self._V * np.exp(self._lam * dt)) @ self._V_inv
+            M = np.maximum(M, 0.0)
+            M = M / M.sum(axis=1, keepdims=True)
+            M.setflags(write=False)
+            if len(self._cache) >= 64:  # bounded: irregular fix times would never repeat
+                self._cache.clear()
+            self._cache[dt] = M
+        return M
 
 
 class TargetEstimator:
@@ -986,7 +1016,7 @@ class TargetEstimator:
             f.x, f.P = x, P
         if self._imm is not None:
             self._imm.mu = mu
-            self._imm._compute_mixing_probabilities()
+            self._mixing_probabilities()
 
     def _unwrap_yaws(self) -> None:
         """Put every filter's yaw within pi of the first one's, so the IMM's weighted sums are right."""
@@ -1001,13 +1031,20 @@ class TargetEstimator:
             self._filters[0].predict()
             return
         self._imm.M = self._transition(dt)
-        self._imm._compute_mixing_probabilities()  # cbar = mu M, omega for this dt
+        self._mixing_probabilities()  # cbar = mu M, omega for this dt
         self._hold_quiet_model()
         self._unwrap_yaws()
         self._mix()
         for f in self._filters:
             f.predict()  # (re-wraps its yaw)
         self._wrap_yaws()
+
+    def _mixing_probabilities(self) -> None:
+        """filterpy's IMMEstimator._compute_mixing_probabilities without its element loop, the same
+        numbers: cbar = mu M, omega_ij = M_ij mu_i / cbar_j."""
+        imm = self._imm
+        imm.cbar = np.dot(imm.mu, imm.M)
+        imm.omega = (imm.M * imm.mu[:, None]) / imm.cbar
 
     def _hold_quiet_model(self) -> None:
         """While the other models' share of the quiet model's prior is below ``imm_mix_threshold``,
@@ -1050,22 +1087,28 @@ class TargetEstimator:
             self._filters[0].update()
             return
         self._unwrap_yaws()
-        self._imm.update(meas.z)  # each filter's Joseph update, mode likelihoods, mu, combined x
-        self._imm.mu = np.maximum(self._imm.mu, 1e-6)  # keep every mode alive
-        self._imm.mu /= self._imm.mu.sum()
-        self._imm._compute_mixing_probabilities()
+        # filterpy's IMMEstimator.update: each filter's Joseph update, the mode likelihoods, mu;
+        # without its combined x, P (nothing reads them, see _wrap_yaws) and its mixing
+        # probabilities of the unclamped mu (recomputed below from the clamped one)
+        imm = self._imm
+        for i, f in enumerate(self._filters):
+            f.update()
+            imm.likelihood[i] = f.likelihood
+        imm.mu = imm.cbar * imm.likelihood  # mu_j = cbar_j L_j / sum
+        imm.mu /= np.sum(imm.mu)
+        imm.mu = np.maximum(imm.mu, 1e-6)  # keep every mode alive
+        imm.mu /= imm.mu.sum()
+        self._mixing_probabilities()
         self._wrap_yaws()
 
     def _wrap_yaws(self) -> None:
-        """Every model's yaw (and filterpy's combined one) back in [-pi, pi).
+        """Every model's yaw back in [-pi, pi).
 
-        filterpy's combined ``x``, ``P`` are those of its last update (computed from yaws
-        unwrapped around the first model's); nothing reads them: :meth:`estimate` mixes the
-        models' own means."""
+        filterpy's combined ``x``, ``P`` are not kept (they are those of the IMM's construction:
+        :meth:`_correct` does filterpy's update without them); nothing reads them:
+        :meth:`estimate` mixes the models' own means."""
         for f in self._filters:
             f.x[IX_YAW] = wrap_pi(float(f.x[IX_YAW]))
-        if self._imm is not None:
-            self._imm.x[IX_YAW] = wrap_pi(float(self._imm.x[IX_YAW]))
 
     def _cache(self) -> None:
         self._means = [tuple(float(v) for v in f.x) for f in self._filters]
