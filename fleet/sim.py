@@ -299,8 +299,14 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult,
     against the true target, and the estimates (None while invalid)."""
     dim = sc.dim
     tr = res.trace
-    R_t_true = rotation(tgt.yaw_rad, dim)
-    p_t_true = tgt.pos_ned_m if dim == 2 else np.array([tgt.pos_ned_m[0], tgt.pos_ned_m[1], 0.0])
+    planar = dim == 2
+    if planar:  # the true target on floats, for the planar form of the MPF error (5)
+        x_t, y_t = tgt.pos_ned_m.tolist()
+        c_t, s_t = math.cos(tgt.yaw_rad), math.sin(tgt.yaw_rad)
+    else:
+        R_t_true = rotation(tgt.yaw_rad, dim)
+        p_t_true = np.array([tgt.pos_ned_m[0], tgt.pos_ned_m[1], 0.0])
+    v_tn, v_te = tgt.vel_ned_ms.tolist()
     tr.target_pos_ned_m[k] = tgt.pos_ned_m
     tr.target_yaw_rad[k] = tgt.yaw_rad
     tr.target_vel_true_ned_ms[k] = tgt.vel_ned_ms
@@ -309,20 +315,29 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult,
     for i, (vehicle, st, ctrl) in enumerate(zip(sc.vehicles, fleet.states, fleet.ctrls)):
         est = fleet.ests[i].estimate(t)
         ests.append(est)
-        target_in = None
         if est is not None:
-            target_in = TargetInput(est.pos_ned_m, est.yaw_rad, est.vel_ned_ms, est.yaw_rate_rads)
             tr.target_vel_est_ned_ms[k, i] = est.vel_ned_ms
-            tr.target_vel_err_ms[k, i] = math.hypot(*(est.vel_ned_ms - tgt.vel_ned_ms))
+            e_vn, e_ve = est.vel_ned_ms.tolist()
+            tr.target_vel_err_ms[k, i] = math.hypot(e_vn - v_tn, e_ve - v_te)
         pos_nav, R_nav = _navigation(sc, fleet, i, t, st, dim)
-        sp = ctrl.step(t, pos_nav, R_nav, truth_in if true_target else target_in)
+        # (a TargetEstimate carries the four fields of a TargetInput, so it is handed over as it is)
+        sp = ctrl.step(t, pos_nav, R_nav, truth_in if true_target else est)
         sps.append(sp)
         if fleet.predictors is not None:
             fleet.predictors[i].sent(t, sp.yaw_rate_rads)
         _count_setpoint(res, sp, vehicle.controller.limits)
-        p_path = vehicle.path.position(ctrl.gamma)
-        e_true = law.mpf_error(st.pos_ned_m, st.R, fleet.eps[i], law.desired_position(p_t_true, R_t_true, p_path))
-        _record_vehicle(tr, k, i, st, ctrl.gamma, sp, math.sqrt(float(e_true @ e_true)))
+        if planar:
+            x, y = st.pos_ned_m.tolist()
+            c, s = st.R.item(0), st.R.item(2)       # R = [[c, -s], [s, c]]
+            px, py, _, _ = vehicle.path.evaluate_planar(ctrl.gamma)
+            e1, e2 = vehicle.controller.epsilon_m
+            ex, ey = law.planar_mpf_error(x, y, c, s, e1, e2, x_t, y_t, c_t, s_t, px, py)
+            e_norm = math.sqrt(ex * ex + ey * ey)
+        else:
+            p_path = vehicle.path.position(ctrl.gamma)
+            e_true = law.mpf_error(st.pos_ned_m, st.R, fleet.eps[i], law.desired_position(p_t_true, R_t_true, p_path))
+            e_norm = math.sqrt(float(e_true @ e_true))
+        _record_vehicle(tr, k, i, st, ctrl.gamma, sp, e_norm)
     return sps, ests
 
 

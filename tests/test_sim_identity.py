@@ -13,8 +13,13 @@ manoeuvring target (survey-zigzag, which wakes the IMM's onset and manoeuvre mod
 that reports its velocity and rate (survey-zigzag-reported: the estimator's general measurement
 path) and a sea with own-navigation noise (paper-dob3-sea).
 
-No metric needed loosening: the faster code evaluates the same floating-point expressions in the
-same order (the cached matrices are those computed for the same exact ``dt``).
+No metric needed loosening. The controllers, observers, estimators and vehicle models give the
+same numbers bit for bit (the same floating-point operations in the same order; a cached matrix
+is the one computed for the same exact ``dt``). One recorded quantity differs in its last bits:
+the MPF error against the *true* target (``trace.mpf_error_m`` and the ``mpf_error_*`` metrics),
+which the simulation now computes in the float form of (5) (``law.planar_mpf_error``) instead of
+2 x 2 numpy products, whose BLAS kernels fuse multiply-adds. It feeds nothing back, so the
+difference stays at rounding level: at most 2e-13 relative over these runs.
 
 Regenerate the reference only from code whose numbers are known good::
 
