@@ -6,6 +6,12 @@ Prints microseconds per controller step (2D and 3D, each law variant), the
 cost of the pieces around it (target estimate, vehicle model), and simulated
 seconds per wall second for the 3-vehicle paper scenarios. Figures depend on
 the machine; the ratios between them do not much.
+
+The batch figure (``sim_batch_x``) is ``--batch-seeds`` runs of paper-dob3 (seeds
+1..N) through ``fleet.sim.simulate_seeds``: ordinary runs on a process pool, one
+worker per core (``--workers``), N x simulated seconds / wall seconds of the whole
+batch. It is not a vectorised batch: it scales with the cores the machine gives
+it (2 on the reference machine, shared), and the JSON says how many workers ran.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) 
 import numpy as np
 
 from fleet.scenario import load_scenario
-from fleet.sim import simulate
+from fleet.sim import simulate, simulate_seeds
 from mpf_outer.config import ControllerConfig, Limits
 from mpf_outer.controller import CmpfController, TargetInput
 from mpf_outer.estimator import TargetEstimator
@@ -68,6 +74,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--duration", type=float, default=900.0)
+    ap.add_argument("--batch-seeds", type=int, default=20, help="runs in the batch figure (0: skip it)")
+    ap.add_argument("--workers", type=int, default=None, help="processes of the batch (default: one per core)")
     ap.add_argument("--json", metavar="FILE", help="also write step_2d_us, step_3d_us (the observer law), "
                                                    "sim_single_x (paper-dob3) and sim_batch_x to FILE")
     args = ap.parse_args()
@@ -92,25 +100,47 @@ def main() -> None:
     print(f"  vehicle model, one 0.1 s step:                       {t_model:.1f} us")
 
     print(f"\nin-process simulation, {args.duration:.0f} s simulated (best of 3)")
-    speed_x = {}
+    speed_x, cpu_x = {}, {}
     for name in ("paper-exp1", "paper-dob3"):
         sc = load_scenario(name).with_overrides(duration_s=args.duration)
-        walls = []
+        walls, cpus = [], []
         for _ in range(3):
+            c0 = time.process_time()
             walls.append(simulate(sc).wall_s)
+            cpus.append(time.process_time() - c0)
         w = min(walls)
         steps = len(sc.vehicles) * sc.duration_s * sc.control_rate_hz
         speed_x[name] = sc.duration_s / w
+        cpu_x[name] = sc.duration_s / min(cpus)
         print(f"  {name:11s} {len(sc.vehicles)} vehicles: {w:6.2f} s wall, {sc.duration_s / w:6.0f}x real time, "
-              f"{w / steps * 1e6:5.1f} us per vehicle-step all in (spread {statistics.pstdev(walls):.2f} s)")
+              f"{w / steps * 1e6:5.1f} us per vehicle-step all in (spread {statistics.pstdev(walls):.2f} s; "
+              f"on CPU time {cpu_x[name]:.0f}x)")
+
+    batch_x, workers = None, None
+    if args.batch_seeds > 0:
+        sc = load_scenario("paper-dob3").with_overrides(duration_s=args.duration)
+        seeds = range(1, args.batch_seeds + 1)
+        workers = min(args.batch_seeds, args.workers or os.cpu_count() or 1)
+        t0 = time.perf_counter()
+        simulate_seeds(sc, seeds, workers=workers)
+        w = time.perf_counter() - t0
+        batch_x = args.batch_seeds * sc.duration_s / w
+        print(f"  batch: {args.batch_seeds} seeds of paper-dob3 on a pool of {workers} processes "
+              f"({os.cpu_count()} cores): {w:6.2f} s wall, {batch_x:6.0f}x real time per run "
+              f"(ordinary runs side by side, not vectorised: the figure scales with the cores)")
     if args.json:
         import json
         import platform
 
-        with open(args.json, "w") as fh:      # sim_batch_x: no batch mode yet (issue 13), so null
+        with open(args.json, "w") as fh:
             json.dump({"step_2d_us": steps_us["observer"][0], "step_3d_us": steps_us["observer"][1],
                        "steps_us": {k: {"2d": a, "3d": b} for k, (a, b) in steps_us.items()},
-                       "sim_single_x": speed_x["paper-dob3"], "sim_x": speed_x, "sim_batch_x": None,
+                       "sim_single_x": speed_x["paper-dob3"], "sim_x": speed_x, "sim_cpu_x": cpu_x,
+                       "sim_batch_x": batch_x,
+                       "sim_batch": None if batch_x is None else {
+                           "method": "process pool (fleet.sim.simulate_seeds), not vectorised",
+                           "scenario": "paper-dob3", "seeds": args.batch_seeds, "workers": workers,
+                           "duration_s": args.duration},
                        "python": platform.python_version(), "machine": platform.machine(),
                        "cores": os.cpu_count()}, fh, indent=2)
         print(f"written to {args.json}")

@@ -464,3 +464,33 @@ def simulate(sc: Scenario, progress=None, *, true_target: bool = False, on_step=
     }
     res.wall_s = time.perf_counter() - wall0
     return res
+
+
+def _simulate_seed(args) -> SimResult:
+    sc, seed, true_target = args
+    return simulate(sc.with_overrides(seed=seed), true_target=true_target)
+
+
+def simulate_seeds(sc: Scenario, seeds, *, workers: int | None = None, true_target: bool = False) -> list:
+    """``simulate`` of ``sc`` once per seed, on a pool of ``workers`` processes (default: one per
+    core, at most one per seed), the results in the order of ``seeds``.
+
+    Each run is the ordinary one, in its own process, so the results are those of ``simulate``
+    with that seed, bit for bit. The batch is only as fast as the cores it gets: it steps the
+    runs side by side, one per core, not on shared arrays. ``workers=1`` runs them here, one
+    after the other."""
+    import concurrent.futures
+    import multiprocessing
+    import os
+
+    seeds = list(seeds)
+    n = min(len(seeds), workers or os.cpu_count() or 1)
+    jobs = [(sc, seed, true_target) for seed in seeds]
+    if n <= 1:
+        return [_simulate_seed(j) for j in jobs]
+    # fork where there is one (Linux): no re-import per worker; spawn elsewhere
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+        return list(pool.map(_simulate_seed, jobs))
+
