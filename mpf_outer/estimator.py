@@ -447,26 +447,31 @@ def predict_mean(x, dt: float, model: str = "ct") -> tuple[float, ...]:
     )
 
 
-def transition_jacobian(x, dt: float, model: str = "ct") -> np.ndarray:
-    """F = d x(dt) / d x(0), the exact Jacobian of :func:`predict_mean`."""
+def _jacobian_tail(x, dt: float, model: str) -> tuple:
+    """The columns v_n, v_e, r of :func:`transition_jacobian` (the rest is the identity) as six
+    rows of three floats: the part the process noise (:func:`process_noise`) is made of."""
     if model == "cv":
-        F = _EYE.copy()
-        F[IX_N, IX_VN] = F[IX_E, IX_VE] = dt
-        F[IX_YAW, IX_R] = dt
-        return F
+        return ((dt, 0.0, 0.0), (0.0, dt, 0.0), (0.0, 0.0, dt), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
     vn, ve, r = float(x[IX_VN]), float(x[IX_VE]), float(x[IX_R])
     a, b, da, db = _ct_coefficients(r, dt)
     th = r * dt
     c, s = math.cos(th), math.sin(th)
+    return (
+        (a, -b, da * vn - db * ve),  # p(dt) = p + [[a, -b], [b, a]] v
+        (b, a, db * vn + da * ve),
+        (0.0, 0.0, dt),  # psi(dt) = psi + r dt
+        (c, -s, dt * (-s * vn - c * ve)),  # v(dt) = Rot(r dt) v
+        (s, c, dt * (c * vn - s * ve)),
+        (0.0, 0.0, 1.0),
+    )
+
+
+def transition_jacobian(x, dt: float, model: str = "ct") -> np.ndarray:
+    """F = d x(dt) / d x(0), the exact Jacobian of :func:`predict_mean`."""
+    t0, t1, t2, t3, t4, t5 = _jacobian_tail(x, dt, model)
     # rows n, e, psi, v_n, v_e, r; one array from one nested tuple (half the cost of 15 item writes)
-    return np.array((
-        (1.0, 0.0, 0.0, a, -b, da * vn - db * ve),
-        (0.0, 1.0, 0.0, b, a, db * vn + da * ve),
-        (0.0, 0.0, 1.0, 0.0, 0.0, dt),
-        (0.0, 0.0, 0.0, c, -s, dt * (-s * vn - c * ve)),
-        (0.0, 0.0, 0.0, s, c, dt * (c * vn - s * ve)),
-        (0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
-    ))
+    return np.array(((1.0, 0.0, 0.0) + t0, (0.0, 1.0, 0.0) + t1, (0.0, 0.0, 1.0) + t2,
+                     (0.0, 0.0, 0.0) + t3, (0.0, 0.0, 0.0) + t4, (0.0, 0.0, 0.0) + t5))
 
 
 def continuous_jacobian(x, model: str = "ct") -> np.ndarray:
@@ -497,14 +502,16 @@ def discrete_process_noise(A: np.ndarray, Qc: np.ndarray, dt: float) -> np.ndarr
 
 
 @functools.lru_cache(maxsize=64)
-def _sqrt_psd(qc_diag: tuple) -> np.ndarray:
-    """sqrt of the PSDs on v_n, v_e, r (a filter's constant, so computed once per filter config)."""
+def _sqrt_psd(qc_diag: tuple) -> tuple:
+    """``(sq, diag(sq^2))``: the square roots of the PSDs on v_n, v_e, r as floats, and Qc's
+    block on them as a read-only array (a filter's constants, so computed once per config)."""
     sq = np.sqrt(np.asarray(qc_diag, dtype=float)[IX_VN:])
-    sq.setflags(write=False)
-    return sq
+    D = np.diag(sq * sq)
+    D.setflags(write=False)
+    return tuple(sq.tolist()), D
 
 
-def process_noise(x, qc_diag, dt: float, model: str = "ct", F=None) -> np.ndarray:
+def process_noise(x, qc_diag, dt: float, model: str = "ct") -> np.ndarray:
     """Q = int_0^dt Phi(dt, s) Qc Phi(dt, s)^T ds along the mean trajectory, by Simpson's rule.
 
     Phi(dt, s) = F(x(s), dt - s) is the exact Jacobian (:func:`transition_jacobian`) of the
@@ -515,26 +522,26 @@ def process_noise(x, qc_diag, dt: float, model: str = "ct", F=None) -> np.ndarra
     ceil(|r| dt / 0.5)) intervals, within 0.8 % of the integral (0.3 % at dt = 1 s).
     Unlike the Van Loan form of :func:`discrete_process_noise` it is linearised along the
     turn rather than at its start, and it is five times cheaper than the 12 x 12 matrix
-    exponential. ``F``, if given, is ``transition_jacobian(x, dt, model)``, which the EKF has
-    already computed (Simpson's first node, ``Phi(dt, 0)``).
+    exponential. (Q depends on the state through the turn, so it is not cached per dt.)
     """
     if dt <= 0.0:
         return np.zeros((DIM_X, DIM_X))
-    sq = _sqrt_psd(tuple(qc_diag))  # Qc = (G sq)(G sq)'
+    (sq0, sq1, sq2), D = _sqrt_psd(tuple(qc_diag))  # Qc = (G sq)(G sq)'
     n = 1 if model == "cv" else max(1, math.ceil(dt / 1.25), math.ceil(abs(float(x[IX_R])) * dt / 0.5))
     h = dt / (2 * n)
-    # Q = h/3 sum_k w_k B_k B_k' = (h/3) C C' with C = [sqrt(w_k) B_k], B_k = Phi(dt, s_k) G sq
-    cols = []
+    # Q = h/3 sum_k w_k B_k B_k' = (h/3) C C' with C = [sqrt(w_k) B_k], B_k = Phi(dt, s_k) G sq:
+    # C's rows built on floats (B_k is Phi's columns v_n, v_e, r times sq), one array at the end
+    rows = ([], [], [], [], [], [])
     for k in range(2 * n):
         w = 1.0 if k == 0 else (4.0 if k % 2 else 2.0)  # Simpson weights 1 4 2 4 ... 4 (1 at the end)
-        if k == 0:
-            Phi = transition_jacobian(x, dt, model) if F is None else F
-        else:
-            Phi = transition_jacobian(predict_mean(x, k * h, model), dt - k * h, model)
-        cols.append(Phi[:, IX_VN:] * (math.sqrt(w) * sq))
-    C = np.hstack(cols)
+        rw = math.sqrt(w)
+        c0, c1, c2 = rw * sq0, rw * sq1, rw * sq2
+        tail = _jacobian_tail(x, dt, model) if k == 0 else _jacobian_tail(predict_mean(x, k * h, model), dt - k * h, model)
+        for row, (p0, p1, p2) in zip(rows, tail):
+            row += (p0 * c0, p1 * c1, p2 * c2)
+    C = np.array(rows)
     Q = C @ C.T
-    Q[IX_VN:, IX_VN:] += np.diag(sq * sq)  # k = 2n: Phi(dt, dt) = I, weight 1
+    Q[IX_VN:, IX_VN:] += D  # k = 2n: Phi(dt, dt) = I, weight 1
     Q *= h / 3.0
     return 0.5 * (Q + Q.T)
 
@@ -552,10 +559,12 @@ class _Measurement:
     number of position and heading rows ahead of the kinematic ones.
     """
 
-    __slots__ = ("z", "H", "R", "yaw_row", "n_pose")
+    __slots__ = ("z", "H", "R", "yaw_row", "n_pose", "leading")
 
-    def __init__(self, z, H, R, yaw_row, n_pose):
+    def __init__(self, z, H, R, yaw_row, n_pose, leading: int = 0):
         self.z, self.H, self.R, self.yaw_row, self.n_pose = z, H, R, yaw_row, n_pose
+        # > 0 when H is the first ``leading`` rows of the identity (H x = x[:leading]), else 0
+        self.leading = leading
 
     def residual(self, z: np.ndarray, hx: np.ndarray) -> np.ndarray:
         """y = z - h(x) with the heading component wrapped to [-pi, pi)."""
@@ -667,7 +676,7 @@ class _MotionEKF(ExtendedKalmanFilter):
     def predict(self, u=0):
         """filterpy's EKF.predict, line for line, without its copies into x_prior / P_prior (unread)."""
         F = self.F = transition_jacobian(self.x, self.dt, self.model)  # F = df/dx at x_{k-1}
-        self.Q = process_noise(self.x, self.qc_diag, self.dt, self.model, F)  # Q = int Phi G Qc G' Phi' ds
+        self.Q = process_noise(self.x, self.qc_diag, self.dt, self.model)  # Q = int Phi G Qc G' Phi' ds
         self.predict_x(u)  # x = f(x)
         self.P = np.dot(F, self.P).dot(F.T) + self.Q  # P = F P F' + Q
         self.x[IX_YAW] = wrap_pi(float(self.x[IX_YAW]))
@@ -691,11 +700,17 @@ class _MotionEKF(ExtendedKalmanFilter):
         its cost) and with numpy's inverse."""
         m = self.meas
         H, R = m.H, m.R
-        PHT = self.P @ H.T
-        self.S = H @ PHT + R  # S = H P H' + R
+        if m.leading:  # H = the first rows of I (a pose fix): its products are exact selections
+            PHT = np.ascontiguousarray(self.P[:, : m.leading])  # (contiguous, as P @ H' is)
+            self.S = PHT[: m.leading] + R  # S = H P H' + R
+            hx = self.x[: m.leading]
+        else:
+            PHT = self.P @ H.T
+            self.S = H @ PHT + R  # S = H P H' + R
+            hx = H @ self.x
         self.SI = np.linalg.inv(self.S)
         self.K = PHT @ self.SI  # K = P H' S^-1
-        self.y = m.residual(m.z, H @ self.x)  # y = z - H x (heading wrapped)
+        self.y = m.residual(m.z, hx)  # y = z - H x (heading wrapped)
         self.x = self.x + self.K @ self.y  # x = x + K y
         I_KH = _EYE - self.K @ H
         self.P = I_KH @ self.P @ I_KH.T + self.K @ R @ self.K.T  # P = (I - K H) P (I - K H)' + K R K'  (Joseph)
@@ -929,7 +944,8 @@ class TargetEstimator:
         """Stack the rows of one call: ``z_pose`` = position (2) and/or heading (1), then ``fields``."""
         n = len(z_pose)
         if fields is None and n >= 2:  # a pose fix: the fixed matrices (the path of the paper's target)
-            return _Measurement(z_pose, _H3, self._R3, IX_YAW, 3) if has_yaw else _Measurement(z_pose, _H2, self._R2, None, 2)
+            return (_Measurement(z_pose, _H3, self._R3, IX_YAW, 3, leading=3) if has_yaw
+                    else _Measurement(z_pose, _H2, self._R2, None, 2, leading=2))
         c = self.config
         rows = [IX_N, IX_E][: n - has_yaw] + ([IX_YAW] if has_yaw else [])
         var = [c.pos_noise_m**2] * (n - has_yaw) + ([c.heading_noise_rad**2] if has_yaw else [])
@@ -1072,9 +1088,14 @@ class TargetEstimator:
         """Chi-square gate on the predicted innovation; with the IMM, passing for any one model is enough."""
         H, R = meas.H, meas.R
         g = self._threshold(len(meas.z))
+        m = meas.leading
         for f in self._filters:
-            y = meas.residual(meas.z, H @ f.x)  # y = z - H x
-            S = H @ f.P @ H.T + R  # S = H P H' + R
+            if m:  # H = the first m rows of I: the products are exact selections
+                y = meas.residual(meas.z, f.x[:m])  # y = z - H x
+                S = f.P[:m, :m] + R  # S = H P H' + R
+            else:
+                y = meas.residual(meas.z, H @ f.x)
+                S = H @ f.P @ H.T + R
             d2 = float(y @ np.linalg.solve(S, y))  # d^2 = y' S^-1 y  ~ chi2(m)
             if d2 <= g:
                 return True
