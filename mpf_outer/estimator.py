@@ -249,6 +249,7 @@ import math
 import numbers
 import sys
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, IMMEstimator
@@ -374,9 +375,11 @@ class EstimatorConfig:
             )
 
 
-@dataclass(frozen=True)
-class TargetEstimate:
-    """The target at time ``t`` (NED, yaw wrapped to [-pi, pi)); ``age_s`` = t - last accepted fix."""
+class TargetEstimate(NamedTuple):
+    """The target at time ``t`` (NED, yaw wrapped to [-pi, pi)); ``age_s`` = t - last accepted fix.
+
+    Immutable, read by attribute; a NamedTuple rather than a frozen dataclass because one is
+    made per vehicle and control step (a third of the cost)."""
 
     t: float
     pos_ned_m: np.ndarray
@@ -1170,11 +1173,4 @@ class TargetEstimator:
                 ve += mu * m4
                 r += mu * m5
             psi = ref + dpsi
-        return TargetEstimate(
-            t=t,
-            pos_ned_m=np.array((pn, pe)),
-            yaw_rad=wrap_pi(psi),
-            vel_ned_ms=np.array((vn, ve)),
-            yaw_rate_rads=r,
-            age_s=age,
-        )
+        return TargetEstimate(t, np.array((pn, pe)), wrap_pi(psi), np.array((vn, ve)), r, age)

@@ -362,6 +362,8 @@ def _yaw_rate_command(cmd_rates_rads, w_max: float) -> float:
     """The 2D yaw-rate command (a float or a length-1 array): non-finite -> 0, then saturated."""
     if isinstance(cmd_rates_rads, float):  # fast path (also numpy float64)
         w_cmd = cmd_rates_rads
+    elif type(cmd_rates_rads) is tuple and len(cmd_rates_rads) == 1 and type(cmd_rates_rads[0]) is float:
+        w_cmd = cmd_rates_rads[0]  # fast path: a Setpoint's rates_rads in 2D
     else:
         w_cmd = _floats(cmd_rates_rads, 1, "step: cmd_rates_rads")[0]
     if not math.isfinite(w_cmd):
