@@ -271,7 +271,7 @@ def _empty_trace(steps: int, N: int, dim: int, dt_c: float) -> Trace:
 
 def _count_setpoint(res: SimResult, sp, limits) -> None:
     res.setpoints += 1
-    finite = math.isfinite(sp.speed_ms) and all(math.isfinite(r) for r in sp.rates_rads)
+    finite = math.isfinite(sp.speed_ms) and all(map(math.isfinite, sp.rates_rads))
     if not finite:
         res.setpoints_nan += 1
     elif not _within_limits(sp, limits):

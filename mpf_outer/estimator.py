@@ -429,7 +429,10 @@ def _ct_coefficients(r: float, dt: float) -> tuple[float, float, float, float]:
 
 def predict_mean(x, dt: float, model: str = "ct") -> tuple[float, ...]:
     """The closed-form mean flow x(dt) of ``model`` ("ct" or "cv") from x (6 floats); yaw not wrapped."""
-    pn, pe, psi, vn, ve, r = x.tolist() if isinstance(x, np.ndarray) else map(float, x)
+    if type(x) is tuple:  # the estimator's own cached means: floats already
+        pn, pe, psi, vn, ve, r = x
+    else:
+        pn, pe, psi, vn, ve, r = x.tolist() if isinstance(x, np.ndarray) else map(float, x)
     if model == "cv":
         return (pn + vn * dt, pe + ve * dt, psi + r * dt, vn, ve, r)
     th = r * dt

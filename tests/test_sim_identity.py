@@ -115,6 +115,20 @@ def test_run_matches_the_reference(name, reference):
     assert not errors, f"{len(errors)} numbers differ:\n" + "\n".join(errors[:30])
 
 
+def test_a_batch_of_seeds_is_the_runs_one_by_one():
+    """fleet.sim.simulate_seeds (bench/step.py's batch figure) on a pool of two processes."""
+    from fleet.sim import simulate_seeds
+
+    sc = load_scenario("paper-dob3").with_overrides(duration_s=40.0)
+    batch = simulate_seeds(sc, [3, 4], workers=2)
+    for seed, res in zip([3, 4], batch):
+        alone = simulate(sc.with_overrides(seed=seed))
+        assert res.scenario.seed == seed
+        for k, v in vars(alone.trace).items():
+            np.testing.assert_array_equal(getattr(res.trace, k), v, err_msg=k)
+        assert res.counters == alone.counters and res.setpoints == alone.setpoints
+
+
 def test_the_comparison_catches_a_change():
     errors: list = []
     _compare({"x": 1.0 + 1e-8, "n": 3}, {"x": 1.0, "n": 3}, "r", errors)
