@@ -40,6 +40,7 @@ of a normal run's is the estimate's. ``on_step`` sees every control instant
 
 from __future__ import annotations
 
+import copy
 import heapq
 import math
 import time
@@ -191,13 +192,27 @@ class _Network:
             self.next_fix += self.fixes.period_s
 
     def deliver(self, t: float, fleet: "_Fleet", ids: list) -> None:
-        """Hand what has arrived by ``t`` to its recipient's estimator or controller."""
-        for kind, i, payload in self.queue.arrived(t):
-            if kind == "fix":
-                t_fix, pos, yaw, extra = payload
-                # extra: only the fields reported, and of those what the nodes fuse
-                fleet.ests[i].update(t_fix, pos, yaw, **{k: v for k, v in extra.items() if k in self.fused})
-            else:
+        """Hand what has arrived by ``t`` to its recipient's estimator or controller.
+
+        Vehicles whose estimators have seen the same fixes share one estimator object (see
+        ``_Fleet``): what arrived is looked at first, a vehicle that is about to see other fixes
+        than its sharers gets its own copy (before any of them is applied), and a fix that
+        several sharers receive is applied once."""
+        arrived = list(self.queue.arrived(t))
+        fixes = [(i, payload) for kind, i, payload in arrived if kind == "fix"]
+        if fixes:
+            fleet.unshare_estimators([tuple(id(p) for j, p in fixes if j == i) for i in range(len(fleet.ests))])
+        applied = set()
+        for i, payload in fixes:
+            est = fleet.ests[i]
+            if (id(est), id(payload)) in applied:
+                continue  # a sharer has applied this fix to this very estimator
+            applied.add((id(est), id(payload)))
+            t_fix, pos, yaw, extra = payload
+            # extra: only the fields reported, and of those what the nodes fuse
+            est.update(t_fix, pos, yaw, **{k: v for k, v in extra.items() if k in self.fused})
+        for kind, i, payload in arrived:
+            if kind != "fix":
                 j, gamma_j, rate_j, t_j, ref = payload
                 fleet.ctrls[i].receive_neighbour(ids[j], gamma_j, rate_j, t_j)
                 if ref is not None:                    # adaptive_speed: the capability it forwards
@@ -224,11 +239,17 @@ class _Network:
 
 @dataclass
 class _Fleet:
-    """Per-vehicle parts of a run, indexed like ``sc.vehicles``."""
+    """Per-vehicle parts of a run, indexed like ``sc.vehicles``.
+
+    Each vehicle has its own target estimator, fed the fixes that reach it. Estimators with
+    the same config fed the same fixes are in the same state, bit for bit (the estimator is
+    deterministic), so while vehicles' fixes coincide (no loss, no jitter: the paper's
+    scenarios) they share one estimator object, which does the work once for all of them;
+    :meth:`unshare_estimators` gives a vehicle its own copy the moment its fixes differ."""
 
     states: list   # truth, vm.VehicleState
     ctrls: list    # CmpfController
-    ests: list     # TargetEstimator, each vehicle its own
+    ests: list     # TargetEstimator per vehicle; vehicles whose fixes have coincided share one
     eps: list      # epsilon_m as arrays, for the true MPF error
     navs: list = None    # sitl.navigation.Navigation, or None (the truth)
     poses: list = None   # the newest navigation solution each controller holds
@@ -249,9 +270,22 @@ class _Fleet:
             states=[vm.VehicleState.start(sc.dim, np.array(v.start_pos_ned_m), v.start_yaw_rad)
                     for v in sc.vehicles],
             ctrls=[CmpfController(v.controller, v.path, gamma0=v.gamma0_m, vehicle_id=v.id) for v in sc.vehicles],
-            ests=[TargetEstimator(sc.estimator) for _ in sc.vehicles],
+            ests=[TargetEstimator(sc.estimator)] * len(sc.vehicles),  # shared until their fixes differ
             eps=[np.array(v.controller.epsilon_m) for v in sc.vehicles],
         )
+
+    def unshare_estimators(self, inputs: list) -> None:
+        """Before vehicle ``i`` is fed ``inputs[i]`` (any comparable summary of what it is about to
+        receive), give every vehicle that shares an estimator with another one but is about to be
+        fed something else a copy of its own, so that sharers always see the same inputs."""
+        first: dict = {}  # id(estimator) -> the inputs of the first vehicle that keeps it
+        for i, est in enumerate(self.ests):
+            kept = first.setdefault(id(est), inputs[i])
+            if inputs[i] != kept:
+                key = (id(est), inputs[i])  # vehicles that leave together share the copy
+                if key not in first:
+                    first[key] = copy.deepcopy(est)
+                self.ests[i] = first[key]
 
 
 def _empty_trace(steps: int, N: int, dim: int, dt_c: float) -> Trace:
@@ -312,8 +346,10 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult,
     tr.target_vel_true_ned_ms[k] = tgt.vel_ned_ms
     truth_in = TargetInput(tgt.pos_ned_m, tgt.yaw_rad, tgt.vel_ned_ms, tgt.yaw_rate_rads) if true_target else None
     sps, ests = [], []
+    estimates = {}  # id(estimator) -> its estimate at t: vehicles sharing one (see _Fleet) ask once
     for i, (vehicle, st, ctrl) in enumerate(zip(sc.vehicles, fleet.states, fleet.ctrls)):
-        est = fleet.ests[i].estimate(t)
+        shared = fleet.ests[i]
+        est = estimates[id(shared)] if id(shared) in estimates else estimates.setdefault(id(shared), shared.estimate(t))
         ests.append(est)
         if est is not None:
             tr.target_vel_est_ned_ms[k, i] = est.vel_ned_ms

@@ -11,7 +11,9 @@ counts) must be equal.
 The runs cover the nominal law (paper-exp1), the observer law with the IMM (paper-dob3), a
 manoeuvring target (survey-zigzag, which wakes the IMM's onset and manoeuvre models), a target
 that reports its velocity and rate (survey-zigzag-reported: the estimator's general measurement
-path) and a sea with own-navigation noise (paper-dob3-sea).
+path), a sea with own-navigation noise (paper-dob3-sea) and five vehicles on a ring graph with
+10 % loss of fixes and neighbour messages (ring5-strong-current: the vehicles' estimators,
+which share their work while their fixes coincide, part as fixes are lost).
 
 No metric needed loosening. The controllers, observers, estimators and vehicle models give the
 same numbers bit for bit (the same floating-point operations in the same order; a cached matrix
@@ -49,6 +51,7 @@ RUNS = {  # name: (seed, duration_s); 300 s holds a zig-zag turn and 200 s after
     "survey-zigzag": (1, 300.0),
     "survey-zigzag-reported": (3, 300.0),
     "paper-dob3-sea": (1, 300.0),
+    "ring5-strong-current": (2, 200.0),
 }
 REL = 1e-9
 ABS = 1e-12
