@@ -142,6 +142,10 @@ class CmpfController:
         # ``generic=True`` runs their numpy forms instead, the reference the
         # planar ones are tested against.
         self._planar = config.dim == 2 and not generic
+        if self._planar:  # the planar step's constants, read once here rather than every step
+            (e1, e2), (kpx, kpy) = config.epsilon_m, config.kp
+            self._planar_gains = (e1, e2, kpx, kpy, config.k_e, config.eta_sat_m, config.k_c,
+                                  config.rho_ms, config.eps_w_m)
         self.invalid_inputs = 0
         self.steps = 0
         self._reset_dynamics()
@@ -287,32 +291,30 @@ class CmpfController:
             self.invalid_inputs += 1
             return self._stop(t, "invalid_input")
         x, y, c, s = pose                                  # R = [[c, -s], [s, c]]
-        cfg = self.config
+        e1, e2, kpx, kpy, k_e, eta_sat_m, k_c, rho_ms, eps_w_m = self._planar_gains
         # 1-2. integrate gamma (6) and the observers (15)-(16) over the last step.
         dt = self._advance(t)
         obs = self.observer
         if obs is not None:
             obs.update_planar(x, y, math.atan2(s, c), self._applied_speed, self._applied_rates[0], dt)
-        e1, e2 = cfg.epsilon_m
         x_t, y_t, v_tn, v_te, yaw_t, w_t = target_f
         ct, st = math.cos(yaw_t), math.sin(yaw_t)
         ppx, ppy, gx, gy = self.path.evaluate_planar(self.gamma)
         # 3. MPF error (3), (5); corrections (21), (23), consensus (24); gamma_dot (6)-(7).
         ex, ey = law.planar_mpf_error(x, y, c, s, e1, e2, x_t, y_t, ct, st, ppx, ppy)
-        _, g_e = coord.planar_error_correction(ex, ey, c, s, ct, st, gx, gy, cfg.k_e, cfg.eta_sat_m)
+        _, g_e = coord.planar_error_correction(ex, ey, c, s, ct, st, gx, gy, k_e, eta_sat_m)
         g_w = coord.planar_rotation_correction(ppx, ppy, gx, gy, w_t)
-        v_r = coord.consensus(self.gamma, self.neighbours.gammas(t), cfg.k_c, self._period)
+        v_r = coord.consensus(self.gamma, self.neighbours.gammas(t), k_c, self._period)
         gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
         # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).
         ffx, ffy = law.planar_feedforward(c, s, ct, st, v_tn, v_te, w_t, ppx, ppy, gx, gy, gamma_dot)
-        wx, wy = law.planar_sliding_term(ex, ey, cfg.rho_ms, cfg.eps_w_m)
+        wx, wy = law.planar_sliding_term(ex, ey, rho_ms, eps_w_m)
         if obs is not None:
             dvn, dve = obs.d_v
             dw = obs.d_w[0]
             dhx, dhy = law.planar_total_disturbance(c, s, e1, e2, dvn, dve, dw)
         else:
             dhx = dhy = 0.0
-        kpx, kpy = cfg.kp
         v_law, r_law = law.planar_control_law(kpx, kpy, ex, ey, ffx, ffy, wx, wy, dhx, dhy, e1, e2)
         if not (math.isfinite(v_law) and math.isfinite(r_law)):
             self.invalid_inputs += 1

@@ -74,7 +74,9 @@ class SecondOrderAxis:
 
     def step(self, y_hat: float, d_hat: float, y0: float, y1: float, rate: float, dt: float) -> tuple[float, float]:
         """Advance over dt with the measurement going from y0 to y1 and the known rate held."""
-        p00, p01, p10, p11, g00, g01, g10, g11, l00, l01, l10, l11 = self._matrices(dt)
+        # (the same dt as the last step, to the bit, is the common case: no tolerance test then)
+        m = self._m if dt == self._dt else self._matrices(dt)
+        p00, p01, p10, p11, g00, g01, g10, g11, l00, l01, l10, l11 = m
         u0, u1 = rate + self.k1 * y0, self.k2 * y0           # b at the start of the step
         du0, du1 = self.k1 * (y1 - y0), self.k2 * (y1 - y0)  # and its change over the step
         return (p00 * y_hat + p01 * d_hat + g00 * u0 + g01 * u1 + l00 * du0 + l01 * du1,
