@@ -312,22 +312,48 @@ def _count_setpoint(res: SimResult, sp, limits) -> None:
         res.setpoints_out_of_limits += 1
 
 
-def _record_vehicle(tr: Trace, k: int, i: int, st, gamma_m: float, sp, mpf_error_m: float) -> None:
-    tr.mpf_error_m[k, i] = mpf_error_m
-    tr.pos_ned_m[k, i] = st.pos_ned_m
-    tr.yaw_rad[k, i] = st.yaw_rad
-    tr.gamma_m[k, i] = gamma_m
-    tr.speed_cmd_ms[k, i] = sp.speed_ms
-    tr.yaw_rate_cmd_rads[k, i] = sp.yaw_rate_rads
-    tr.saturated[k, i] = sp.saturated
-    tr.turning[k, i] = sp.mode == "turning"
-    tr.v_r[k, i], tr.g_e[k, i], tr.g_w[k, i] = sp.v_r, sp.g_e, sp.g_w
-    if sp.d_v_hat_ned_ms:
-        tr.d_v_hat_ned_ms[k, i] = sp.d_v_hat_ned_ms
-        tr.d_w_hat_rads[k, i] = sp.d_w_hat_rads[-1]
+class _Recorder:
+    """The trace's per-vehicle columns, gathered as one row of floats per vehicle and written
+    into an array once per control instant, then spread into the :class:`Trace` at the end
+    (fifteen numpy item writes per vehicle and step cost more than the rest of the recording).
+
+    A row: ||e||, position (dim), yaw, gamma, speed and yaw-rate commands, saturated, turning,
+    v_r, g_e, g_w, d_v_hat (dim; zeros without observer), d_w_hat (yaw), target velocity error
+    and estimate (2; NaN while the estimate is invalid)."""
+
+    def __init__(self, steps: int, N: int, dim: int):
+        self.dim = dim
+        self.data = np.zeros((steps, N, 2 * dim + 14))
+        self._rows: list = []
+        self._zeros = (0.0,) * (dim + 1)
+        self._nan3 = (math.nan,) * 3
+
+    def add(self, st, gamma_m: float, sp, mpf_error_m: float, vel_est: tuple | None) -> None:
+        """Vehicle after vehicle, in order; ``vel_est`` is ``(error, v_n, v_e)`` of the estimate or None."""
+        obs = (*sp.d_v_hat_ned_ms, sp.d_w_hat_rads[-1]) if sp.d_v_hat_ned_ms else self._zeros
+        self._rows.append((mpf_error_m, *st.pos_ned_m.tolist(), st.yaw_rad, gamma_m, sp.speed_ms,
+                           sp.yaw_rate_rads, sp.saturated, sp.mode == "turning", sp.v_r, sp.g_e, sp.g_w,
+                           *obs, *(vel_est or self._nan3)))
+
+    def end_step(self, k: int) -> None:
+        self.data[k] = self._rows
+        self._rows = []
+
+    def fill(self, tr: Trace) -> None:
+        d, n = self.data, self.dim
+        tr.mpf_error_m[:] = d[:, :, 0]
+        tr.pos_ned_m[:] = d[:, :, 1:1 + n]
+        (tr.yaw_rad[:], tr.gamma_m[:], tr.speed_cmd_ms[:], tr.yaw_rate_cmd_rads[:], sat, turn, tr.v_r[:],
+         tr.g_e[:], tr.g_w[:]) = np.moveaxis(d[:, :, 1 + n:10 + n], 2, 0)
+        tr.saturated[:], tr.turning[:] = sat != 0.0, turn != 0.0
+        tr.d_v_hat_ned_ms[:] = d[:, :, 10 + n:10 + 2 * n]
+        tr.d_w_hat_rads[:] = d[:, :, 10 + 2 * n]
+        tr.target_vel_err_ms[:] = d[:, :, 11 + 2 * n]
+        tr.target_vel_est_ned_ms[:] = d[:, :, 12 + 2 * n:14 + 2 * n]
 
 
-def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult, true_target: bool = False):
+def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult, rec: _Recorder,
+             true_target: bool = False):
     """Every controller at control instant ``k`` (time ``t``) on its own target estimate (or, with
     ``true_target``, on the true target); the setpoints, counted and recorded with the MPF error
     against the true target, and the estimates (None while invalid)."""
@@ -351,10 +377,10 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult,
         shared = fleet.ests[i]
         est = estimates[id(shared)] if id(shared) in estimates else estimates.setdefault(id(shared), shared.estimate(t))
         ests.append(est)
+        vel_est = None
         if est is not None:
-            tr.target_vel_est_ned_ms[k, i] = est.vel_ned_ms
             e_vn, e_ve = est.vel_ned_ms.tolist()
-            tr.target_vel_err_ms[k, i] = math.hypot(e_vn - v_tn, e_ve - v_te)
+            vel_est = (math.hypot(e_vn - v_tn, e_ve - v_te), e_vn, e_ve)
         pos_nav, R_nav = _navigation(sc, fleet, i, t, st, dim)
         # (a TargetEstimate carries the four fields of a TargetInput, so it is handed over as it is)
         sp = ctrl.step(t, pos_nav, R_nav, truth_in if true_target else est)
@@ -373,7 +399,8 @@ def _control(sc: Scenario, fleet: _Fleet, tgt, k: int, t: float, res: SimResult,
             p_path = vehicle.path.position(ctrl.gamma)
             e_true = law.mpf_error(st.pos_ned_m, st.R, fleet.eps[i], law.desired_position(p_t_true, R_t_true, p_path))
             e_norm = math.sqrt(float(e_true @ e_true))
-        _record_vehicle(tr, k, i, st, ctrl.gamma, sp, e_norm)
+        rec.add(st, ctrl.gamma, sp, e_norm, vel_est)
+    rec.end_step(k)
     return sps, ests
 
 
@@ -478,13 +505,14 @@ def simulate(sc: Scenario, progress=None, *, true_target: bool = False, on_step=
     rate_dist = _rate_disturbance(sc)
     ids = [v.id for v in sc.vehicles]
     res = SimResult(sc, _empty_trace(steps, len(sc.vehicles), sc.dim, dt_c), ids)
+    rec = _Recorder(steps, len(sc.vehicles), sc.dim)
     progress_every = max(1, steps // 50)
 
     for k in range(steps):
         t = k * dt_c
         net.send_fixes(t, tgt)
         net.deliver(t, fleet, ids)
-        sps, ests = _control(sc, fleet, tgt, k, t, res, true_target)
+        sps, ests = _control(sc, fleet, tgt, k, t, res, rec, true_target)
         net.send_gammas(t, fleet, sps)
         if on_step is not None:
             on_step(k, t, tgt, fleet, sps, ests)
@@ -492,6 +520,7 @@ def simulate(sc: Scenario, progress=None, *, true_target: bool = False, on_step=
         if progress is not None and k % progress_every == 0:
             progress(t, sc.duration_s)
 
+    rec.fill(res.trace)
     res.counters = {
         **net.lost(),
         "estimator": [dict(vars(e.stats)) if hasattr(e, "stats") else {} for e in fleet.ests],
