@@ -284,7 +284,9 @@ def test_the_simulation_passes_the_reported_fields_with_their_noise(monkeypatch)
     assert len(calls) == len(plain)
     for (t, p, y, _), (t2, p2, y2, extra) in zip(plain, calls):        # the same poses, seed for seed
         assert t == t2 and np.array_equal(p, p2) and y == y2 and set(extra) == {"vel_ned_ms", "yaw_rate_rads"}
-    one_each = calls[::3]                                              # each fix went to all three vehicles
+    # one call per fix: each went to all three vehicles, whose estimators, fed the same fixes, share one
+    # object and apply it once (fleet.sim._Fleet); deduplicated by the fix's time either way
+    one_each = list({c[0]: c for c in calls}.values())
     true_vel = 0.6 * np.array([math.cos(math.radians(30.0)), math.sin(math.radians(30.0))])
     dv = np.array([c[3]["vel_ned_ms"] for c in one_each]) - true_vel
     dr = np.array([c[3]["yaw_rate_rads"] for c in one_each])
