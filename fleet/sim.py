@@ -31,6 +31,11 @@ Timing (all derived from the scenario, none hard-coded):
 
 Messages are delivered at the first control instant at or after their arrival.
 
+Speed (issue 13): vehicles fed the same fixes (no loss, no jitter) share one target estimator
+object, whose work is then done once (``_Fleet``; the estimator is deterministic, so this is
+what separate ones would compute, bit for bit), and the trace is gathered row by row
+(``_Recorder``). :func:`simulate_seeds` runs one scenario over many seeds on a process pool.
+
 ``simulate(sc, true_target=True)`` feeds every controller the true target state
 (pose, velocity, yaw rate) instead of its estimate, the estimators running and
 recorded as ever: what is left of the MPF error is the control's own, the rest
