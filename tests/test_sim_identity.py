@@ -3,7 +3,8 @@
 ``tests/data/sim_identity_reference.json`` holds, for seeded, shortened runs of built-in
 scenarios, every metric of :func:`fleet.metrics.compute_metrics` and a digest of every trace
 array (sum, sum of squares and samples every 250 control steps), plus the run's counters,
-recorded from the code *before* the speed-up (commit 694eeb8). This test re-runs them and
+recorded from the code *before* the speed-up (commit 694eeb8; paper-dob3-sea from e8c5f24,
+the same simulation code with the sea scenarios' nodes told their navigation latency). This test re-runs them and
 compares every number to 1e-9 relative, with an absolute floor of 1e-12 for numbers that are
 about zero (a sum of signed values can cancel to rounding level). Integers (counters, setpoint
 counts) must be equal.
