@@ -1,6 +1,6 @@
 """Latency of the node: from a pose's arrival to the setpoint computed from it leaving.
 
-    python3 bench/latency.py [--nodes 1,10,50] [--seconds 20] [--warmup 8] [--json FILE] [--verbose]
+    python3 bench/latency.py [--nodes 1,10,50,100] [--seconds 20] [--warmup 8] [--json FILE] [--verbose]
 
 For each node count N, ``mpf-fleet sitl`` runs N simulated vehicles and the
 target at real time as a separate process (its CPU stays out of this one's
@@ -111,6 +111,7 @@ def fleet_toml(n: int, base_port: int) -> str:
     """N vehicles on a 10 m grid around (-100, -100), 25 m circles spread in phase, a ring graph."""
     cols = math.ceil(math.sqrt(n))
     lines = ['extends = "paper-dob3"', f'name = "latency-{n}"', "",
+             "[target]", "sysid = 250                  # above the vehicles' ids (1..N, N <= 200)", "",
              "[node]", "auto_engage = true", "",
              "[communication]", 'graph = "ring"              # a line below 3 vehicles', ""]
     for k in range(n):
@@ -203,7 +204,7 @@ class Window:
     def service(self, k: int, sh, t: float, t_wake: float) -> None:
         st = sh.node.stats
         poses, sent, n_samples = st.poses, st.setpoints_sent, len(self.samples)
-        sh.service(t, t_wake)
+        sh.serve(t, t_wake)
         if st.poses > poses:
             self._pose_wake[k] = t_wake
         if st.setpoints_sent > sent and sh.node.state == "engaged" and k in self._pose_wake:
@@ -245,7 +246,7 @@ class Loop:
     def _service(self, sh, t: float, t_wake: float) -> None:
         win = self.window
         if win is None:
-            sh.service(t, t_wake)
+            sh.serve(t, t_wake)
             return
         if t_wake != self._last_wake:
             self._last_wake = t_wake
@@ -259,6 +260,7 @@ class Loop:
                 raise RuntimeError(f"the SITL exited early (status {self.sitl.returncode})")
 
     def close(self) -> None:
+        self.wall.close()
         for sh in self.shells:
             try:
                 sh.close(self.t)
@@ -448,7 +450,8 @@ def json_safe(x):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--nodes", type=node_counts, default=[1, 10, 50], help="node counts (default 1,10,50)")
+    ap.add_argument("--nodes", type=node_counts, default=[1, 10, 50, 100],
+                    help="node counts (default 1,10,50,100)")
     ap.add_argument("--seconds", type=positive, default=20.0, help="wall seconds measured per count")
     ap.add_argument("--warmup", type=non_negative, default=8.0, help="wall seconds after engagement, not measured")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON to FILE")

@@ -43,6 +43,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from . import mavlink_adapter as ma
 
+SYSTEM_TIME_ID = M.MAVLINK_MSG_ID_SYSTEM_TIME       # the clock's and the ack's message id
 LOCKSTEP_COMPID = M.MAV_COMP_ID_USER1       # the simulator's clock (a user component: MAVLink has no "simulator")
 HELLO = 0xFFFFFFFF                          # ack before any clock: "I am here, wait for me"
 BYE = 0xFFFFFFFE                            # ack on the way out: "do not wait for me"

@@ -70,6 +70,12 @@ from .profiles import profile_named
 
 STATE_CODES = {"wait_heartbeat": 0, "wait_position": 1, "wait_guided": 2, "engaged": 3, "unsupported": 4}
 NODE_COMPID = M.MAV_COMP_ID_ONBOARD_COMPUTER
+# what :meth:`NodeCore.handle` acts on, by message id, from its autopilot and from the target
+_FROM_VEHICLE = frozenset(getattr(M, f"MAVLINK_MSG_ID_{k}") for k in (
+    "HEARTBEAT", "GPS_GLOBAL_ORIGIN", "COMMAND_ACK", "PARAM_VALUE", "ATTITUDE", "GLOBAL_POSITION_INT",
+    "SYSTEM_TIME", "TIMESYNC"))
+_FROM_TARGET = frozenset(getattr(M, f"MAVLINK_MSG_ID_{k}") for k in (
+    "GLOBAL_POSITION_INT", "FOLLOW_TARGET", "ATTITUDE", "SYSTEM_TIME"))
 NEIGHBOUR_GRACE_PERIODS = 3.0   # waiting for a position: listen this many neighbour periods for the fleet
 
 
@@ -145,6 +151,20 @@ class NodeConfig:
 
 
 NODE_KEYS = tuple(f.name for f in fields(NodeConfig))
+
+
+def wanted(c: NodeConfig, sysid: int, compid: int, msgid: int) -> bool:
+    """Would :meth:`NodeCore.handle` of a node configured ``c`` act on a message of id ``msgid`` from
+    ``(sysid, compid)``? The shell's pre-filter (:mod:`mpf_outer.datagrams`) decodes only these; the
+    others the node would ignore."""
+    if sysid == c.vehicle_sysid and compid == 1:
+        return msgid in _FROM_VEHICLE
+    if sysid == c.target_sysid and msgid in _FROM_TARGET:
+        return True
+    if msgid == M.MAVLINK_MSG_ID_DEBUG_VECT and sysid in c.neighbours:
+        return True
+    return msgid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT and compid == 1 and sysid != c.vehicle_sysid \
+        and (sysid in c.fleet_sysids or sysid in c.neighbours)
 
 
 @dataclass

@@ -41,8 +41,10 @@ import time
 
 from .cliargs import floats as _floats
 from .cliargs import positive as _positive
-from . import lifeline, lockstep
+from . import datagrams, lifeline, lockstep
 from .errors import ConfigError, MpfError
+
+GLOBAL_POSITION_INT_ID = 33                  # MAVLINK_MSG_ID_GLOBAL_POSITION_INT: an own pose, a control step
 
 CSV_FIELDS = ("t_s", "t_fleet_s", "state", "mode", "speed_cmd_ms", "yaw_rate_cmd_rads", "law_speed_ms", "law_yaw_rate_rads",
               "e_x_m", "e_y_m", "gamma_m", "gamma_dot_ms", "v_r_ms", "g_e_ms", "g_w_ms",
@@ -138,7 +140,21 @@ def _scenario(args):
 
 
 class Link:
-    """One pymavlink connection and its role; only the node's loop thread touches it."""
+    """One pymavlink connection and its role; only the node's loop thread touches it.
+
+    A UDP link (``udpin:``, ``udpout:``) is read datagram by datagram here rather than through
+    pymavlink's ``recv_match``: each datagram is split into frames by their headers
+    (:mod:`mpf_outer.datagrams`) and only the frames ``wants(sysid, compid, msgid)`` accepts are
+    decoded (by pymavlink, with its CRC and signing checks); the others are counted in ``filtered``
+    and handed raw to ``tap`` (the tlog), undecoded. Serial and TCP links, streams rather than
+    datagrams, go through ``recv_match`` as before and are not filtered.
+    """
+
+    wants = None                             # (sysid, compid, msgid) -> bool: the frames worth decoding; None: all
+    tap = None                               # frame bytes of what ``wants`` drops (the tlog), or None
+    filtered = 0                             # frames dropped undecoded: nothing the node would act on
+    _udp = False
+    MAX_PER_READ = 500                       # then the loop gets a turn (a flood cannot starve it)
 
     def __init__(self, role: str, url: str, args, sysid: int, compid: int):
         from pymavlink import mavutil
@@ -152,14 +168,17 @@ class Link:
         if args.key:
             import hashlib
             self.conn.setup_signing(hashlib.sha256(args.key.encode()).digest(), sign_outgoing=True)
+        self._keyed = bool(args.key)
+        self._udp = isinstance(self.conn, mavutil.mavudp)
         self.bad = 0                         # BAD_DATA: corrupt, foreign, unsigned or wrongly signed
         self.errors = 0                      # reads that raised (the link itself failing)
         self.last_error = None
         self.errors_reported, self.t_reported = 0, -math.inf
 
-    MAX_PER_READ = 500                       # then the loop gets a turn (a flood cannot starve it)
-
     def read(self):
+        if self._udp:
+            yield from self._datagrams()
+            return
         for _ in range(self.MAX_PER_READ):
             try:
                 msg = self.conn.recv_match(blocking=False)
@@ -174,6 +193,67 @@ class Link:
                 self.bad += 1
                 continue
             yield msg
+
+    def _datagrams(self):
+        """The good messages of every datagram waiting, what ``wants`` drops left undecoded."""
+        conn = self.conn
+        sock, mav, wants, tap, keyed = conn.port, conn.mav, self.wants, self.tap, self._keyed
+        for _ in range(self.MAX_PER_READ):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return                       # (an ICMP port unreachable: nobody there yet, as pymavlink)
+            except OSError as exc:           # the link itself failing
+                self.bad += 1
+                self.errors += 1
+                self.last_error = exc
+                return
+            if conn.udp_server:              # a udpin link answers whoever sent (pymavlink's clients)
+                conn.clients.add(addr)
+                conn.clients_last_alive[addr] = time.time()
+            elif conn.broadcast:
+                conn.last_address = addr
+            if conn.first_byte:
+                conn.auto_mavlink_version(data)
+            frames = datagrams.split(data)
+            if frames is None:               # not whole frames: the robust parser finds what is good
+                yield from self._robust(mav, data)
+                continue
+            for start, end, sysid, compid, msgid, signed, flags_ok in frames:
+                if wants is not None and not wants(sysid, compid, msgid):
+                    if keyed and not signed:
+                        self.bad += 1        # unsigned on a signed link: bad data, whatever it is
+                    else:
+                        self.filtered += 1
+                        if tap is not None:
+                            tap(data[start:end])
+                    continue
+                if not flags_ok:
+                    self.bad += 1            # incompat flags this MAVLink does not know
+                    continue
+                try:
+                    msg = mav.decode(bytearray(data[start:end]))
+                except Exception:            # CRC, signature, length: pymavlink's MAVError (or worse)
+                    self.bad += 1
+                    continue
+                yield msg
+
+    def _robust(self, mav, data: bytes):
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception as exc:
+            msgs = []
+            self.bad += 1
+            self.last_error = exc
+        if len(mav.buf) > mav.buf_index:     # a truncated frame: a datagram is a unit, drop it
+            self.bad += 1
+        mav.buf, mav.buf_index = bytearray(), 0
+        mav.expected_length = 8
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.bad += 1
+            else:
+                yield msg
 
 
 class N2kLink:
@@ -280,6 +360,23 @@ class NodeShell:
         self._clock_msg = None               # a clock read, not yet acted on
         self.last_clock_wall = -math.inf
         self._held: list = []                # under lockstep: what arrived since the last clock
+        self._tray: list = []                # (link, message) read by take(), not yet handled
+
+    def set_filters(self) -> None:
+        """Each link decodes only what the node would act on (:func:`mpf_outer.node.wanted`): on the vehicle
+        link also the lockstep clock; on the others not our own autopilot heard again. What is
+        dropped still goes to the tlog, raw."""
+        from .node import wanted
+
+        cfg, vid = self.node.config, self.vid
+        clock = (vid, lockstep.LOCKSTEP_COMPID, lockstep.SYSTEM_TIME_ID)
+        tap = self.tlog.write if self.tlog is not None else None
+        for link in self.links.values():
+            if link.role == "vehicle":
+                link.wants = lambda s, c, m: wanted(cfg, s, c, m) or (s, c, m) == clock
+            else:
+                link.wants = lambda s, c, m: wanted(cfg, s, c, m) and not (s == vid and c == 1)
+            link.tap = tap
 
     @property
     def fds(self) -> list:
@@ -287,15 +384,41 @@ class NodeShell:
         return fds + ([self.n2k.fd] if self.n2k is not None and self.n2k.fd is not None else [])
 
     @property
+    def readable(self) -> list:
+        """(descriptor, link) of each link a selector can watch (the NMEA 2000 bus as link None)."""
+        out = [(link.conn.fd, link) for link in self.links.values() if getattr(link.conn, "fd", None) is not None]
+        return out + ([(self.n2k.fd, None)] if self.n2k is not None and self.n2k.fd is not None else [])
+
+    @property
     def n_links(self) -> int:
         return len(self.links) + (self.n2k is not None)
 
     def service(self, t: float, t_wake: float | None = None) -> None:
         """Everything that has arrived, handled at node time ``t``; then the node's step at ``t``."""
+        for link in self.links.values():
+            self.take(link)
+        self.serve(t, t_wake)
+
+    def take(self, link) -> bool:
+        """Read what waits on ``link`` (one of ours) into the node's in-tray; True if it holds a new
+        own position (a control step will follow at once)."""
+        vid, pose = self.vid, False
+        n = len(self._tray)
+        self._tray.extend((link, msg) for msg in self._read_link(link))
+        if link.role == "vehicle":
+            for _, msg in self._tray[n:]:
+                if msg.get_msgId() == GLOBAL_POSITION_INT_ID and msg.get_srcSystem() == vid and msg.get_srcComponent() == 1:
+                    pose = True
+                    break
+        return pose
+
+    def serve(self, t: float, t_wake: float | None = None) -> None:
+        """What :meth:`take` read, handled at node time ``t``; then the node's step at ``t``."""
         self.last_service = time.monotonic()
         poses = self.node.stats.poses
         self._handle_n2k(t)
-        self._handle(self._read(), t)
+        tray, self._tray = self._tray, []
+        self._handle(tray, t)
         self._step(t, self.node.stats.poses > poses, t_wake)
 
     def service_lockstep(self) -> bool:
@@ -325,18 +448,19 @@ class NodeShell:
         self.links["vehicle"].conn.mav.send(lockstep.hello_message())
 
     def _read(self) -> list:
-        items = []
-        for link in self.links.values():
-            for msg in link.read():
-                if self.tlog is not None and msg.get_srcComponent() != lockstep.LOCKSTEP_COMPID:
+        return [(link, msg) for link in self.links.values() for msg in self._read_link(link)]
+
+    def _read_link(self, link) -> list:
+        msgs = list(link.read())
+        if self.tlog is not None:
+            for msg in msgs:
+                if msg.get_srcComponent() != lockstep.LOCKSTEP_COMPID:
                     self.tlog.write(msg.get_msgbuf())
-                items.append((link, msg))
-        for link in self.links.values():
-            if link.errors and link.errors != link.errors_reported and time.monotonic() - link.t_reported > 10.0:
-                link.errors_reported, link.t_reported = link.errors, time.monotonic()
-                print(f"{self.prefix}{link.role} link {link.url}: reads failing "
-                      f"({link.errors} so far): {link.last_error}", file=sys.stderr, flush=True)
-        return items
+        if link.errors and link.errors != link.errors_reported and time.monotonic() - link.t_reported > 10.0:
+            link.errors_reported, link.t_reported = link.errors, time.monotonic()
+            print(f"{self.prefix}{link.role} link {link.url}: reads failing "
+                  f"({link.errors} so far): {link.last_error}", file=sys.stderr, flush=True)
+        return msgs
 
     def _handle_n2k(self, t: float) -> None:
         if self.n2k is not None:
@@ -411,7 +535,8 @@ class NodeShell:
                      "wall_s": None if wall_s is None else round(wall_s, 2),
                      "control_rate_hz": self.node.config.control_rate_hz,
                      "control_steps": st.control_steps, "late_steps": st.late_steps,
-                     "engaged_s": round(st.engaged_s, 3), "stats": vars(st).copy()})
+                     "engaged_s": round(st.engaged_s, 3), "stats": vars(st).copy(),
+                     "filtered": sum(getattr(link, "filtered", 0) for link in self.links.values())})
         with open(path, "w") as fh:
             json.dump({"vehicle": self.vid, "runs": runs}, fh, indent=1)
 
@@ -422,7 +547,8 @@ class NodeShell:
         return (f"{self.prefix}setpoints sent {st.setpoints_sent}, refused {st.setpoints_refused}, "
                 f"target fixes {st.target_fixes}, max MPF error (estimated) over the last 100 s {err}\n"
                 f"{self.prefix}neighbour values {st.neighbour_messages} (rejected {st.neighbour_rejected}), "
-                f"ignored {st.ignored}, bad data {sum(link.bad for link in self.links.values())} "
+                f"ignored {st.ignored} (and {sum(getattr(link, 'filtered', 0) for link in self.links.values())} "
+                f"not decoded), bad data {sum(link.bad for link in self.links.values())} "
                 f"(link errors {sum(link.errors for link in self.links.values())}), "
                 f"separation steps {st.separation_steps}\n"
                 f"{self.prefix}control steps {st.control_steps}, late {st.late_steps}"
@@ -462,6 +588,7 @@ def open_shells(args, scn, ids, latency=None) -> list:
             for role, url in (("target", args.target_connect or urls.target), ("mesh", args.mesh or urls.mesh)):
                 if url:
                     links[role] = Link(role, url, args, vid, NODE_COMPID)
+            shell.set_filters()
             if len(ids) > 1:
                 shell.prefix = f"[{vid}] "
             cfg = node.config
@@ -478,46 +605,89 @@ def open_shells(args, scn, ids, latency=None) -> list:
 
 class WallLoop:
     """The nodes' loop on their own clock (monotonic time x ``speedup``), the one ``mpf-outer run`` runs
-    (and ``bench/latency.py`` measures): the nodes with a datagram waiting are served first, then
-    those with something due, every node at least every 50 ms of wall time; between, it sleeps until
-    a datagram arrives or a node has something due. ``t`` runs on across calls of :meth:`run`."""
+    (and ``bench/latency.py`` measures). It sleeps in one ``epoll`` (``selectors``) on every node's
+    links until a datagram arrives or a node has something due; on waking it reads only the links
+    that are readable, into their nodes' in-trays, and serves first the nodes that now hold a new
+    own position (their control step is what the latency is), then the others with something read
+    or due. Between two services it looks again, without waiting, for datagrams that have come
+    meanwhile, so that a node with a new pose never waits behind more than one other service (a
+    burst of target fixes to a hundred nodes does not delay their setpoints). Each node's next due
+    instant is kept from its last service (it changes only then), and every node is served at least
+    every ``SAFETY_S`` of wall time. ``t`` runs on across calls of :meth:`run`."""
+
+    SAFETY_S = 0.5
 
     def __init__(self, shells: list, speedup: float = 1.0):
+        import selectors
+
         self.shells, self.speedup = shells, speedup
-        self.owner = {fd: sh for sh in shells for fd in sh.fds}
-        self.fds = list(self.owner)
+        self.sel = selectors.DefaultSelector()
+        self.fds = []
+        for sh in shells:
+            for fd, link in sh.readable:
+                self.sel.register(fd, selectors.EVENT_READ, (sh, link))
+                self.fds.append(fd)
         self.polled = len(self.fds) < sum(sh.n_links for sh in shells)   # links without a descriptor
         self.mono0 = time.monotonic()
         self.t = 0.0
-        self._ready: list = []
+        self._due = {sh: -math.inf for sh in shells}     # node time each shell is next due
+        self._urgent: dict = {}                          # shell -> t_wake: a new own pose waits
+        self._read: dict = {}                            # shell -> t_wake: something else was read
 
     def now(self) -> float:
         return (time.monotonic() - self.mono0) * self.speedup
 
+    def _take(self, events, t_wake: float) -> None:
+        for key, _ in events:
+            sh, link = key.data
+            if link is None:                 # the NMEA 2000 bus: read in the service
+                self._read.setdefault(sh, t_wake)
+            elif sh.take(link):
+                self._urgent.setdefault(sh, t_wake)
+            else:
+                self._read.setdefault(sh, t_wake)
+
     def run(self, duration_s: float | None, stop, service=None) -> float:
         """Until ``stop`` is true (a list signal handlers append to, or any object whose truth says
-        stop) or node time ``duration_s``; ``service(shell, t, t_wake)`` replaces ``shell.service``."""
-        serve = service or (lambda sh, t, t_wake: sh.service(t, t_wake))
+        stop) or node time ``duration_s``; ``service(shell, t, t_wake)`` replaces ``shell.serve``."""
+        serve = service or (lambda sh, t, t_wake: sh.serve(t, t_wake))
+        due, urgent, read, select = self._due, self._urgent, self._read, self.sel.select
+        safety = self.SAFETY_S * self.speedup
         while not stop:
             t = self.t = self.now()
             if duration_s is not None and t >= duration_s:
                 break
             t_wake = time.perf_counter()
-            ready_shells = [self.owner[fd] for fd in self._ready]
-            for sh in dict.fromkeys(ready_shells + [sh for sh in self.shells if sh.node.next_due <= t or self.polled
-                                                    or time.monotonic() - sh.last_service > 0.05]):
-                serve(sh, t, t_wake)
+            for sh, d in due.items():        # what is due now joins what was read
+                if d <= t or self.polled:
+                    read.setdefault(sh, t_wake)
+            while urgent or read:
+                if urgent:
+                    sh = next(iter(urgent))
+                    t_pose = urgent.pop(sh)
+                    read.pop(sh, None)
+                else:
+                    sh = next(iter(read))
+                    t_pose = read.pop(sh)
+                t = self.t = self.now()
+                serve(sh, t, t_pose)
+                due[sh] = min(sh.node.next_due, t + safety)
+                if self.fds and (urgent or read):
+                    self._take(select(0), time.perf_counter())
             # node time runs `speedup` times faster than the wall; polled links every 5 ms
             t = self.now()
-            due = min(sh.node.next_due for sh in self.shells)
-            wait = min(0.05, max(0.0, (due - t) / self.speedup))
+            wait = min(0.05, max(0.0, (min(due.values()) - t) / self.speedup))
             if self.polled:
                 wait = min(wait, 0.005)
             if self.fds:
-                self._ready, _, _ = select.select(self.fds, [], [], wait)
+                events = select(wait)
+                self._take(events, time.perf_counter())
             else:
                 time.sleep(wait)
         return self.t
+
+    def close(self) -> None:
+        self.sel.close()
 
 
 HELLO_PERIOD_S = 0.2        # under lockstep, before the first clock: say hello this often (wall time)
@@ -579,7 +749,11 @@ def run(args) -> int:
         if args.lockstep:
             t = serve_lockstep(shells, args.duration, stop)
         else:
-            t = WallLoop(shells, args.speedup).run(args.duration, stop)
+            loop = WallLoop(shells, args.speedup)
+            try:
+                t = loop.run(args.duration, stop)
+            finally:
+                loop.close()
     finally:
         for sh in shells:
             try:
