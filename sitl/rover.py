@@ -186,6 +186,8 @@ class RoverVehicle:
     navigation: NavConfig | None = None   # its navigation's errors (sitl.navigation); None: the truth
     nav_rng: np.random.Generator = None   # their generator (default: seeded from the sysid)
     yaw_disturbance: object = None        # ``yaw_rate(t, pos)`` added to the yaw rate (waves), or None
+    stream_phase: float = 0.0             # each stream runs this fraction of its period late (0 <= x < 1):
+    #                                       independent autopilots' telemetry is not in step (sitl.server)
 
     def __post_init__(self):
         if self.params is None:
@@ -202,7 +204,8 @@ class RoverVehicle:
         self.hold_ned_m = (self.start.north_m, self.start.east_m)
         self.counters = Counters()
         self.intervals = dict(DEFAULT_INTERVALS)
-        self._next_due = {mid: 0.0 for mid in self.intervals}
+        self._next_due = {mid: self._phased(0.0, iv) for mid, iv in self.intervals.items()}
+        self._due = -math.inf               # next_due, as worked out at the end of the last advance
         self._out: list = []
         self._origin_announced = False
         self._cmd = (0.0, 0.0)
@@ -231,12 +234,14 @@ class RoverVehicle:
         power-on: HOLD, disarmed, default streams, the EKF origin again after ``SIM_GPS_DELAY``, its boot
         clock from zero. The boat stays where the sea has put it."""
         self.reboots += 1
+        self._due = -math.inf
         self._boot_t = self.t + down_s
         self.mode, self.armed, self.failsafe = HOLD, False, False
         self.guided = _Guided()
         self.hold_ned_m = tuple(self.state.pos_ned_m.tolist())
         self.intervals = dict(DEFAULT_INTERVALS)
-        self._next_due = {mid: self._boot_t for mid in self.intervals}
+        self._next_due = {mid: self._phased(self._boot_t, iv) for mid, iv in self.intervals.items()}
+        self._due = -math.inf
         self._origin_announced = False
         self._gcs_seen_t = None
         self._out.clear()
@@ -277,6 +282,34 @@ class RoverVehicle:
         self._send(M.MAVLink_statustext_message(severity, text.encode()[:50]))
 
     # -- time ----------------------------------------------------------------
+    def _phased(self, t: float, interval_s: float) -> float:
+        """When a stream of ``interval_s`` started at ``t`` sends first: at once, or with a
+        :attr:`stream_phase`, at the next instant of its phase (``stream_phase x interval`` past a
+        multiple of the interval), so that vehicles of different phases never send together."""
+        if not self.stream_phase:
+            return t
+        return t + (self.stream_phase * interval_s - t) % interval_s
+
+    def set_stream_phase(self, phase: float) -> None:
+        """Run every stream ``phase`` (0 <= phase < 1) of its period out of step with phase 0."""
+        self.stream_phase = float(phase) % 1.0
+        self._next_due = {mid: self._phased(self.t, iv) for mid, iv in self.intervals.items()}
+        self._due = -math.inf
+
+    @property
+    def next_due(self) -> float:
+        """The simulation time by which :meth:`advance` has something to do (a telemetry message, a
+        physics step); a shell may leave the vehicle alone until then. Anything handled makes it now."""
+        return self._due
+
+    def _work_out_due(self) -> None:
+        due = self.t + PHYSICS_STEP_S
+        for mid in self.intervals:
+            d = self._next_due.get(mid, self.t)
+            if d < due:
+                due = d
+        self._due = due
+
     def advance(self, t: float) -> None:
         """Run physics, timeouts and telemetry up to simulation time ``t``."""
         while self.t < t - 1e-12:
@@ -302,6 +335,7 @@ class RoverVehicle:
                 self._send(self._gps_global_origin())
                 self._send(self._home_position())
             self._telemetry()
+        self._work_out_due()
 
     def _check_guided_timeout(self) -> None:
         g = self.guided
@@ -383,6 +417,7 @@ class RoverVehicle:
     # -- input ---------------------------------------------------------------
     def handle(self, msg, t: float) -> None:
         """One decoded message from a peer, at simulation time ``t``."""
+        self._due = -math.inf               # (it may change the streams: worked out again at the next advance)
         if self.rebooting:
             return
         target = getattr(msg, "target_system", None)
@@ -407,6 +442,7 @@ class RoverVehicle:
             self.set_mode(int(msg.custom_mode))
 
     def set_mode(self, mode: int) -> bool:
+        self._due = -math.inf
         if mode not in MODE_NAMES:
             self.statustext(M.MAV_SEVERITY_WARNING, f"No such mode {mode}")
             return False
@@ -513,7 +549,7 @@ class RoverVehicle:
             self.intervals.pop(mid, None)
         else:
             self.intervals[mid] = iv
-            self._next_due[mid] = self.t
+            self._next_due[mid] = self._phased(self.t, iv)
         return M.MAV_RESULT_ACCEPTED
 
     def _on_request_data_stream(self, msg, t):
@@ -531,7 +567,7 @@ class RoverVehicle:
                 self.intervals.pop(mid, None)
             else:
                 self.intervals[mid] = 1.0 / msg.req_message_rate
-                self._next_due[mid] = self.t
+                self._next_due[mid] = self._phased(self.t, self.intervals[mid])
 
     # -- guided setpoints ----------------------------------------------------
     def _setpoint_allowed(self, values) -> bool:
@@ -650,7 +686,7 @@ class RoverVehicle:
                 self.intervals.pop(mid, None)
             else:
                 self.intervals[mid] = 1.0 / rate_hz
-                self._next_due[mid] = self.t
+                self._next_due[mid] = self._phased(self.t, self.intervals[mid])
 
     def _on_mission_request_list(self, msg, t):
         self._send(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,

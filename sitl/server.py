@@ -191,27 +191,45 @@ LATE_GAP_S = 0.1     # a wall-clock SITL whose loop turns are further apart than
 class SitlServer:
     """Runs endpoints on one thread: advance simulation time (``speedup`` x the wall clock), receive, send.
 
-    Nothing here waits for anyone: on a starved machine the loop turns come late and the
-    simulation takes bigger steps; ``late_ticks`` counts the turns that came too late for the 10 Hz
+    The loop ticks every ``tick_s`` of wall time (at most a quarter of LATE_GAP_S of simulated time):
+    each tick advances the entities that have something due by then (a telemetry message, a
+    physics step: :attr:`~sitl.rover.RoverVehicle.next_due`; every tick for an entity that does
+    not say) and sends what they queued. A datagram arriving between ticks advances only its own
+    entity to its arrival instant, is handled there, and the entity's answer goes out at once; a
+    hundred vehicles do not all step for every setpoint.
+
+    ``stagger``: vehicle ``k`` of ``n`` runs its telemetry streams ``k / n`` of a period out of phase
+    with vehicle 0, as independent autopilots do (booted at different instants); False keeps them
+    in step (every vehicle's telemetry in the same tick).
+
+    Nothing here waits for anyone: on a starved machine the ticks come late and the
+    simulation takes bigger steps; ``late_ticks`` counts the ticks that came too late for the 10 Hz
     telemetry. :class:`sitl.lockstep.LockstepServer` is the alternative that never falls behind.
     """
 
-    def __init__(self, endpoints: list[Endpoint], speedup: float = 1.0, tick_s: float = 0.005):
+    def __init__(self, endpoints: list[Endpoint], speedup: float = 1.0, tick_s: float = 0.005,
+                 stagger: bool = True):
         if not speedup > 0:
             raise ValueError("speedup must be > 0")
         self.endpoints = endpoints
         self.speedup = float(speedup)
         self.tick_s = tick_s
+        self.stagger = stagger
         self._stop = False
         self.t_sim = 0.0
         self.ticks = 0
-        self.late_ticks = 0                 # loop turns more than LATE_GAP_S of simulation time apart
-        self.late_s = 0.0                   # the simulation time those turns spanned
+        self.late_ticks = 0                 # ticks more than LATE_GAP_S of simulation time apart
+        self.late_s = 0.0                   # the simulation time those ticks spanned
         self.max_gap_s = 0.0
+        self.wakeups = 0                    # datagram arrivals served between ticks
 
     def open(self) -> None:
         for ep in self.endpoints:
             ep.open()
+        staggered = [ep.entity for ep in self.endpoints if hasattr(ep.entity, "set_stream_phase")]
+        if self.stagger:
+            for k, entity in enumerate(staggered):
+                entity.set_stream_phase(k / len(staggered))
 
     def close(self) -> None:
         for ep in self.endpoints:
@@ -225,6 +243,23 @@ class SitlServer:
         return {"clock": "wall", "speedup": self.speedup, "t_sim_s": round(self.t_sim, 3), "ticks": self.ticks,
                 "late_ticks": self.late_ticks, "late_s": round(self.late_s, 3), "max_gap_s": round(self.max_gap_s, 3)}
 
+    def _tick(self, t_prev: float, unix: float) -> None:
+        self.ticks += 1
+        gap = self.t_sim - t_prev
+        self.max_gap_s = max(self.max_gap_s, gap)
+        if gap > LATE_GAP_S:                # starved: telemetry can no longer go out at 10 Hz
+            self.late_ticks += 1
+            self.late_s += gap
+        t = self.t_sim
+        for ep in self.endpoints:
+            due = getattr(ep.entity, "next_due", None)
+            if due is None or due <= t + 1e-9:
+                ep.entity.advance(t)
+
+    def _flush(self, unix: float) -> None:
+        for ep in self.endpoints:
+            ep.flush(unix)
+
     def run(self, duration_s: float | None = None, on_tick=None, clock_start_unix: float | None = None) -> None:
         """Serve until stopped or ``duration_s``; ``clock_start_unix``: simulation time 0 is this wall-clock
         instant (several SITL processes, e.g. one per network namespace, then share one simulated clock)."""
@@ -234,28 +269,32 @@ class SitlServer:
         mono0 = time.monotonic()
         if clock_start_unix is not None:
             mono0 -= time.time() - clock_start_unix
+        # a tick at most a quarter of LATE_GAP_S of simulated time apart, so that only a starved loop is
+        # ever late (at 200x this is a busy loop: what 200x asks for)
+        period = min(self.tick_s, 0.25 * LATE_GAP_S / self.speedup)
+        next_tick = time.monotonic()
+        t_tick = 0.0                        # simulation time of the last tick
         try:
             while not self._stop:
                 now = time.monotonic()
-                t_prev, self.t_sim = self.t_sim, max(0.0, (now - mono0) * self.speedup)
-                self.ticks += 1
-                gap = self.t_sim - t_prev
-                self.max_gap_s = max(self.max_gap_s, gap)
-                if gap > LATE_GAP_S:        # starved: telemetry can no longer go out at 10 Hz
-                    self.late_ticks += 1
-                    self.late_s += gap
-                if duration_s is not None and self.t_sim >= duration_s:
-                    break
-                unix = time.time()
-                for ep in self.endpoints:
-                    ep.entity.advance(self.t_sim)
-                # a turn at most a quarter of LATE_GAP_S of simulated time apart when idle, so that only
-                # a starved loop is ever late (at 200x this is a busy loop: what 200x asks for)
-                for key, _ in sel.select(timeout=min(self.tick_s, 0.25 * LATE_GAP_S / self.speedup)):
-                    key.data.receive(self.t_sim, unix)
-                for ep in self.endpoints:
+                self.t_sim = max(self.t_sim, (now - mono0) * self.speedup, 0.0)
+                if now >= next_tick:
+                    if duration_s is not None and self.t_sim >= duration_s:
+                        break
+                    unix = time.time()
+                    self._tick(t_tick, unix)
+                    t_tick = self.t_sim
+                    if on_tick is not None:         # (events, the truth log, NMEA 2000)
+                        on_tick(self.t_sim)
+                    self._flush(unix)
+                    next_tick = next_tick + period if next_tick + period > now else now + period
+                for key, _ in sel.select(timeout=max(0.0, next_tick - time.monotonic())):
+                    ep = key.data
+                    t = self.t_sim = max(self.t_sim, (time.monotonic() - mono0) * self.speedup)
+                    unix = time.time()
+                    self.wakeups += 1
+                    ep.entity.advance(t)
+                    ep.receive(t, unix)
                     ep.flush(unix)
-                if on_tick is not None:
-                    on_tick(self.t_sim)
         finally:
             sel.close()
