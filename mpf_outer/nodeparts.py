@@ -397,27 +397,39 @@ class EffectCheck:
 
     def __init__(self, window_s: float = 5.0):
         self.window_s = window_s
-        self._rows: deque = deque()          # (t, cmd speed, cmd rate, ground speed, yaw rate)
+        self._rows: deque = deque()          # (t, cmd speed, |cmd rate|, ground speed, |yaw rate|)
+        self._sums = [0.0, 0.0, 0.0, 0.0]    # of the last four columns over the window, kept as rows come and go
+        self._slow = self._straight = 0      # rows commanding under 0.5 m/s / under 0.1 rad/s
         self._since = 0.0
         self.reported = False
 
     def engaged(self, t: float) -> None:
         self._rows.clear()
+        self._sums = [0.0, 0.0, 0.0, 0.0]
+        self._slow = self._straight = 0
         self._since, self.reported = t, False
 
+    def _count(self, row, sign: int) -> None:
+        sums = self._sums
+        for k in range(4):
+            sums[k] += sign * row[k + 1]
+        self._slow += sign * (row[1] <= 0.5)
+        self._straight += sign * (row[2] <= 0.1)
+
     def add(self, t: float, speed: float, rate: float, achieved: tuple) -> Say | None:
-        self._rows.append((t, speed, rate, *achieved))
+        row = (t, speed, abs(rate), achieved[0], abs(achieved[1]))
+        self._rows.append(row)
+        self._count(row, 1)
         while self._rows and self._rows[0][0] < t - self.window_s:
-            self._rows.popleft()
+            self._count(self._rows.popleft(), -1)
         if self.reported or t - self._since < 2.0 * self.window_s:
             return None
-        rows = np.array(self._rows)
-        cmd_v, cmd_r = rows[:, 1].mean(), np.abs(rows[:, 2]).mean()
-        ach_v, ach_r = rows[:, 3].mean(), np.abs(rows[:, 4]).mean()
+        n = len(self._rows)
+        cmd_v, cmd_r, ach_v, ach_r = (x / n for x in self._sums)
         what = []
-        if rows[:, 1].min() > 0.5 and ach_v < 0.3 * cmd_v:
+        if not self._slow and ach_v < 0.3 * cmd_v:
             what.append(f"speed {ach_v:.2f}/{cmd_v:.2f} m/s")
-        if np.abs(rows[:, 2]).min() > 0.1 and ach_r < 0.3 * cmd_r:
+        if not self._straight and ach_r < 0.3 * cmd_r:
             what.append(f"turn {ach_r:.2f}/{cmd_r:.2f} rad/s")
         if not what:
             return None
