@@ -189,6 +189,9 @@ def main(argv=None) -> int:
             n2k.close()
             print(f"mpf-sitl: NMEA 2000: {n2k.sent} fixes sent, {n2k.errors} the bus refused", flush=True)
         st = server.status()
+        if st["clock"] == "wall":
+            print(f"mpf-sitl: wall clock at {st['speedup']:g}x, {st['t_sim_s']:.1f} s simulated; late ticks "
+                  f"{st['late_ticks']} of {st['ticks']} (longest gap {st['max_gap_s']:.3f} s simulated)", flush=True)
         if st["clock"] == "lockstep":
             print(f"mpf-sitl: lockstep, {st['t_sim_s']:.1f} s simulated in {st['wall_s']:.1f} s wall "
                   f"({st['speedup_reached']}x); ticks that went on without a node: "

@@ -194,7 +194,7 @@ class SitlServer:
     The loop ticks every ``tick_s`` of wall time (at most a quarter of LATE_GAP_S of simulated time):
     each tick advances the entities that have something due by then (a telemetry message, a
     physics step: :attr:`~sitl.rover.RoverVehicle.next_due`; every tick for an entity that does
-    not say) and sends what they queued. A datagram arriving between ticks advances only its own
+    not say) and sends what they queued (only they can have queued anything). A datagram arriving between ticks advances only its own
     entity to its arrival instant, is handled there, and the entity's answer goes out at once; a
     hundred vehicles do not all step for every setpoint.
 
@@ -251,13 +251,17 @@ class SitlServer:
             self.late_ticks += 1
             self.late_s += gap
         t = self.t_sim
+        advanced = []
         for ep in self.endpoints:
             due = getattr(ep.entity, "next_due", None)
             if due is None or due <= t + 1e-9:
                 ep.entity.advance(t)
+                advanced.append(ep)
+        return advanced
 
-    def _flush(self, unix: float) -> None:
-        for ep in self.endpoints:
+    @staticmethod
+    def _flush(endpoints, unix: float) -> None:
+        for ep in endpoints:
             ep.flush(unix)
 
     def run(self, duration_s: float | None = None, on_tick=None, clock_start_unix: float | None = None) -> None:
@@ -282,11 +286,11 @@ class SitlServer:
                     if duration_s is not None and self.t_sim >= duration_s:
                         break
                     unix = time.time()
-                    self._tick(t_tick, unix)
+                    advanced = self._tick(t_tick, unix)
                     t_tick = self.t_sim
-                    if on_tick is not None:         # (events, the truth log, NMEA 2000)
-                        on_tick(self.t_sim)
-                    self._flush(unix)
+                    if on_tick is not None:         # (events, the truth log, NMEA 2000: an event that
+                        on_tick(self.t_sim)         # changes a vehicle makes it due at the next tick)
+                    self._flush(advanced, unix)
                     next_tick = next_tick + period if next_tick + period > now else now + period
                 for key, _ in sel.select(timeout=max(0.0, next_tick - time.monotonic())):
                     ep = key.data
