@@ -1,6 +1,7 @@
 """Latency of the node: from a pose's arrival to the setpoint computed from it leaving.
 
     python3 bench/latency.py [--nodes 1,10,50,100] [--seconds 20] [--warmup 8] [--json FILE] [--verbose]
+                             [--quiet-streams] [--logs]
 
 For each node count N, ``mpf-fleet sitl`` runs N simulated vehicles and the
 target at real time as a separate process (its CPU stays out of this one's
@@ -107,12 +108,12 @@ def free_port_block(n: int) -> int:
     raise RuntimeError(f"no block of {n} free UDP ports on 127.0.0.1")
 
 
-def fleet_toml(n: int, base_port: int) -> str:
+def fleet_toml(n: int, base_port: int, quiet_streams: bool = False) -> str:
     """N vehicles on a 10 m grid around (-100, -100), 25 m circles spread in phase, a ring graph."""
     cols = math.ceil(math.sqrt(n))
     lines = ['extends = "paper-dob3"', f'name = "latency-{n}"', "",
              "[target]", "sysid = 250                  # above the vehicles' ids (1..N, N <= 200)", "",
-             "[node]", "auto_engage = true", "",
+             "[node]", "auto_engage = true", f"quiet_streams = {'true' if quiet_streams else 'false'}", "",
              "[communication]", 'graph = "ring"              # a line below 3 vehicles', ""]
     for k in range(n):
         north = -100.0 + 10.0 * (k // cols - (cols - 1) / 2)
@@ -181,10 +182,10 @@ def stop_process(proc) -> None:
         proc.stdout.close()
 
 
-def shell_args(target_port: int) -> argparse.Namespace:
+def shell_args(target_port: int, log_dir: str | None = None) -> argparse.Namespace:
     """What ``open_shells`` and ``Link`` read of ``mpf-outer run``'s arguments."""
     return argparse.Namespace(connect=None, target_connect=f"udpout:127.0.0.1:{target_port}", mesh=None,
-                              baud=57600, key=None, profile=None, auto_engage=True, log_dir=None,
+                              baud=57600, key=None, profile=None, auto_engage=True, log_dir=log_dir,
                               dry_run=False)
 
 
@@ -347,14 +348,15 @@ def engage_and_measure(loop: Loop, samples: list, seconds: float, warmup: float)
     return {**measure(loop, samples, seconds), "engage_s": engage_s, "load_avg_1min_before": load}
 
 
-def run_config(n: int, seconds: float, warmup: float, verbose: bool) -> dict:
+def run_config(n: int, seconds: float, warmup: float, verbose: bool, quiet_streams: bool = False,
+               logs: bool = False) -> dict:
     """One node count: SITL up, nodes engaged, warm-up, measurement; everything torn down after."""
     node_out = io.StringIO()            # the nodes' own prints (start-up lines, STATUSTEXT log)
     with tempfile.TemporaryDirectory(prefix="mpf-latency-") as tmp:
         base = free_port_block(n + 1)
         toml = os.path.join(tmp, f"latency-{n}.toml")
         with open(toml, "w") as fh:
-            fh.write(fleet_toml(n, base))
+            fh.write(fleet_toml(n, base, quiet_streams))
         scn = load_scenario(toml)
         duration = ENGAGE_TIMEOUT_S + warmup + seconds + 60.0      # outlives us unless something is wrong
         with open(os.path.join(tmp, "sitl.err"), "w+") as err, \
@@ -363,8 +365,8 @@ def run_config(n: int, seconds: float, warmup: float, verbose: bool) -> dict:
             try:
                 samples: list = []
                 with contextlib.redirect_stdout(node_out):
-                    loop = Loop(open_shells(shell_args(target_port), scn.nodes, [v.id for v in scn.vehicles],
-                                            latency=samples), sitl)
+                    args = shell_args(target_port, os.path.join(tmp, "logs") if logs else None)
+                    loop = Loop(open_shells(args, scn.nodes, [v.id for v in scn.vehicles], latency=samples), sitl)
                     return engage_and_measure(loop, samples, seconds, warmup)
             except Exception:
                 err.seek(0)
@@ -456,6 +458,9 @@ def main() -> int:
     ap.add_argument("--warmup", type=non_negative, default=8.0, help="wall seconds after engagement, not measured")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON to FILE")
     ap.add_argument("--verbose", action="store_true", help="print the nodes' own output")
+    ap.add_argument("--quiet-streams", action="store_true",
+                    help="[node] quiet_streams: the nodes stop the autopilot streams they never read")
+    ap.add_argument("--logs", action="store_true", help="the nodes write their tlog and CSV (mpf-outer run --log-dir)")
     args = ap.parse_args()
     # SIGTERM unwinds like Ctrl-C: the SITL child is stopped and the temporary files removed
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
@@ -468,7 +473,7 @@ def main() -> int:
     for n in args.nodes:
         print(f"  {n} node(s)...", flush=True)
         try:
-            results.append(run_config(n, args.seconds, args.warmup, args.verbose))
+            results.append(run_config(n, args.seconds, args.warmup, args.verbose, args.quiet_streams, args.logs))
         except (RuntimeError, MpfError) as exc:
             print(f"latency: error with {n} node(s): {exc}", file=sys.stderr)
             return 1
@@ -486,6 +491,7 @@ def main() -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(json_safe({"results": results, "seconds": args.seconds, "warmup_s": args.warmup,
+                                 "quiet_streams": args.quiet_streams, "logs": args.logs,
                                  "cores": cores, "python": platform.python_version(),
                                  "machine": platform.machine(), "total_wall_s": total}), fh, indent=2)
         print(f"written to {args.json}")

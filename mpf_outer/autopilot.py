@@ -28,6 +28,9 @@ STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1, M.MAV_DATA_STREAM_POSITIO
            (M.MAVLINK_MSG_ID_ATTITUDE, 0.1, M.MAV_DATA_STREAM_EXTRA1),
            (M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0, M.MAV_DATA_STREAM_EXTRA3))
 ORIGIN_RETRY_S = 5.0            # no EKF origin yet: ask again this often
+# ArduPilot's default streams the node never reads, stopped (interval -1) with ``quiet_streams``
+QUIET_STREAMS = (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                 M.MAVLINK_MSG_ID_VFR_HUD)
 
 
 class AutopilotSession:
@@ -39,8 +42,9 @@ class AutopilotSession:
     HEARD, IGNORED, UNSUPPORTED = "heard", "ignored", "unsupported"   # what a HEARTBEAT was
 
     def __init__(self, sysid: int, profile: str = "auto", retry_s: float = 1.0, attempts: int = 3,
-                 auto_engage: bool = False, pre_stream_s: float = 1.0, *, emit, say):
+                 auto_engage: bool = False, pre_stream_s: float = 1.0, quiet_streams: bool = False, *, emit, say):
         self.sysid, self.emit, self.say = sysid, emit, say
+        self.quiet_streams = quiet_streams
         self.auto_engage, self.pre_stream_s = auto_engage, pre_stream_s
         self.may_engage = auto_engage       # engage by ourselves (once: until the operator takes over)
         self._pre_stream_t = None           # since when hold setpoints stream before the guided mode
@@ -129,6 +133,9 @@ class AutopilotSession:
             self.commands.enqueue(M.MAV_CMD_SET_MESSAGE_INTERVAL, *ma.message_interval_params(mid, interval_s),
                                   on_fail=fallback)
         self.commands.enqueue(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        if self.quiet_streams:          # on this link only (ArduPilot keeps message intervals per link)
+            for mid in QUIET_STREAMS:
+                self.commands.enqueue(M.MAV_CMD_SET_MESSAGE_INTERVAL, *ma.message_interval_params(mid, -1e-6))
 
     def ask_origin(self, t: float) -> None:
         """The origin is sent once, on request: a lost reply (or a lost request) is asked again."""
@@ -175,4 +182,4 @@ class AutopilotSession:
         self.may_engage = self.auto_engage
 
 
-__all__ = ["AutopilotSession", "STREAMS", "ORIGIN_RETRY_S"]
+__all__ = ["AutopilotSession", "STREAMS", "ORIGIN_RETRY_S", "QUIET_STREAMS"]

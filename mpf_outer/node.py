@@ -106,6 +106,10 @@ class NodeConfig:
     latency_compensation: bool = True      # TIMESYNC the autopilot link and predict the pose over it
     target_fields: tuple = TARGET_FIELDS   # what the target reports that the estimator fuses: "velocity",
     #                                        "yaw_rate" ([] for none); its pose is always used
+    quiet_streams: bool = False            # ask the autopilot to stop the default streams the node never reads
+    #                                        (SYS_STATUS, GPS_RAW_INT, LOCAL_POSITION_NED, VFR_HUD): only on a link
+    #                                        of its own (ArduPilot sets intervals per link; a ground station on a
+    #                                        link shared through mavlink-router would lose them too)
 
     def __post_init__(self):
         for name in ("vehicle_sysid", "target_sysid"):
@@ -120,7 +124,7 @@ class NodeConfig:
             raise ConfigError("node: vehicle, target and neighbour system ids must all differ")
         if self.profile != "auto":
             profile_named(self.profile)
-        for name in ("auto_engage", "latency_compensation"):
+        for name in ("auto_engage", "latency_compensation", "quiet_streams"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"node.{name}: true or false, got {getattr(self, name)!r}")
         fields_ok = isinstance(self.target_fields, (list, tuple)) and set(self.target_fields) <= set(TARGET_FIELDS)
@@ -211,8 +215,8 @@ class NodeCore:
         self.stats = NodeStats()
         self.log: list = []                 # STATUSTEXT history, for tests and the operator log
         self._out: list = []
-        self.autopilot = AutopilotSession(c.vehicle_sysid, c.profile, c.command_retry_s, c.command_attempts,
-                                          c.auto_engage, c.pre_stream_s, emit=self._out.append, say=self._tell)
+        self.autopilot = AutopilotSession(c.vehicle_sysid, c.profile, c.command_retry_s, c.command_attempts, c.auto_engage,
+                                          c.pre_stream_s, c.quiet_streams, emit=self._out.append, say=self._tell)
         self.nav = OwnNavigation(c.origin, c.telemetry_timeout_s, c.latency_compensation)
         self.target_feed = TargetFeed(self.estimator, c.origin, c.cog_min_speed_ms, c.target_fields,
                                       count=self.stats.count)

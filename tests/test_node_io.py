@@ -78,6 +78,23 @@ def test_the_session_asks_for_each_stream_in_microseconds_and_falls_back_when_re
     assert _commands(sent)[-1] == (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 100000.0, 0)
 
 
+def test_quiet_streams_stops_the_default_streams_the_node_never_reads_after_its_own():
+    from mpf_outer.autopilot import QUIET_STREAMS
+
+    for quiet in (False, True):
+        ap, sent, _ = _session(quiet_streams=quiet)
+        ap.heartbeat(_heartbeat())
+        for k in range(12):             # every command acknowledged
+            ap.pump(0.1 * k)
+            if ap.commands.pending is not None:
+                ap.ack(M.MAVLink_command_ack_message(ap.commands.pending.command, M.MAV_RESULT_ACCEPTED))
+        stopped = [(c[1], c[2]) for c in _commands(sent) if c[0] == M.MAV_CMD_SET_MESSAGE_INTERVAL and c[2] < 0]
+        assert stopped == ([(mid, -1.0) for mid in QUIET_STREAMS] if quiet else [])
+        assert _commands(sent)[:3] == [(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, us, 0) for mid, us in (
+            (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100000.0), (M.MAVLINK_MSG_ID_ATTITUDE, 100000.0),
+            (M.MAVLINK_MSG_ID_SYSTEM_TIME, 1000000.0))]
+
+
 def test_the_session_engages_once_and_leaves_the_vehicle_to_an_operator_who_takes_it():
     ap, sent, _ = _session(auto_engage=True)
     ap.heartbeat(_heartbeat(mode=0))
