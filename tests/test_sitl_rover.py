@@ -448,3 +448,37 @@ def test_a_reboot_is_silent_then_boots_as_at_power_on_where_the_boat_is():
     assert v.mode != GUIDED and not v.armed and v.reboots == 1
     assert v.intervals[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] != 0.1      # the default streams
     assert np.allclose(v.state.pos_ned_m, pos, atol=0.5)
+
+
+def _gpi_times(v, t_end, dt=0.005):
+    times, t = [], v.t
+    while t < t_end - 1e-9:
+        t += dt
+        v.advance(t)
+        times += [round(v.t, 6) for m in v.pop_outgoing() if m.get_type() == "GLOBAL_POSITION_INT"]
+    return times
+
+
+def test_a_stream_phase_staggers_the_telemetry_and_phase_zero_keeps_the_old_schedule():
+    home = (41.185, -8.705, 0.0)
+    plain, late = RoverVehicle(sysid=1, home=home), RoverVehicle(sysid=2, home=home)
+    late.set_stream_phase(0.5)
+    for v in (plain, late):
+        v.advance(1.0)
+        v.pop_outgoing()
+        v._set_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000)
+    a, b = _gpi_times(plain, 2.0), _gpi_times(late, 2.0)
+    assert a[:3] == pytest.approx([1.005, 1.1, 1.2], abs=1e-6)          # at the next step, then every 0.1 s (as before)
+    assert b[:3] == pytest.approx([1.05, 1.15, 1.25], abs=1e-6)         # half a period out of step
+    assert len(a) == 11 and len(b) == 10
+
+
+def test_next_due_says_when_advance_has_work_and_a_message_makes_it_now():
+    v = RoverVehicle(sysid=1, home=(41.185, -8.705, 0.0))
+    v.advance(2.0)
+    assert 2.0 < v.next_due <= 2.0 + 0.05 + 1e-9                       # a telemetry message or a physics step
+    v.handle(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                            M.MAVLINK_MSG_ID_ATTITUDE, 20_000, 0, 0, 0, 0, 0), 2.0)
+    assert v.next_due == -math.inf                                      # worked out again at the next advance
+    v.advance(2.001)
+    assert v.next_due <= 2.001 + 0.02 + 1e-9
