@@ -70,6 +70,12 @@ from .profiles import profile_named
 
 STATE_CODES = {"wait_heartbeat": 0, "wait_position": 1, "wait_guided": 2, "engaged": 3, "unsupported": 4}
 NODE_COMPID = M.MAV_COMP_ID_ONBOARD_COMPUTER
+# what :meth:`NodeCore.handle` acts on, by message id, from its autopilot and from the target
+_FROM_VEHICLE = frozenset(getattr(M, f"MAVLINK_MSG_ID_{k}") for k in (
+    "HEARTBEAT", "GPS_GLOBAL_ORIGIN", "COMMAND_ACK", "PARAM_VALUE", "ATTITUDE", "GLOBAL_POSITION_INT",
+    "SYSTEM_TIME", "TIMESYNC"))
+_FROM_TARGET = frozenset(getattr(M, f"MAVLINK_MSG_ID_{k}") for k in (
+    "GLOBAL_POSITION_INT", "FOLLOW_TARGET", "ATTITUDE", "SYSTEM_TIME"))
 NEIGHBOUR_GRACE_PERIODS = 3.0   # waiting for a position: listen this many neighbour periods for the fleet
 
 
@@ -102,6 +108,10 @@ class NodeConfig:
     #                                        (its filter's latency): the pose is dead-reckoned over it
     target_fields: tuple = TARGET_FIELDS   # what the target reports that the estimator fuses: "velocity",
     #                                        "yaw_rate" ([] for none); its pose is always used
+    quiet_streams: bool = False            # ask the autopilot to stop the default streams the node never reads
+    #                                        (SYS_STATUS, GPS_RAW_INT, LOCAL_POSITION_NED, VFR_HUD): only on a link
+    #                                        of its own (ArduPilot sets intervals per link; a ground station on a
+    #                                        link shared through mavlink-router would lose them too)
 
     def __post_init__(self):
         for name in ("vehicle_sysid", "target_sysid"):
@@ -116,7 +126,7 @@ class NodeConfig:
             raise ConfigError("node: vehicle, target and neighbour system ids must all differ")
         if self.profile != "auto":
             profile_named(self.profile)
-        for name in ("auto_engage", "latency_compensation"):
+        for name in ("auto_engage", "latency_compensation", "quiet_streams"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"node.{name}: true or false, got {getattr(self, name)!r}")
         fields_ok = isinstance(self.target_fields, (list, tuple)) and set(self.target_fields) <= set(TARGET_FIELDS)
@@ -150,6 +160,20 @@ class NodeConfig:
 
 
 NODE_KEYS = tuple(f.name for f in fields(NodeConfig))
+
+
+def wanted(c: NodeConfig, sysid: int, compid: int, msgid: int) -> bool:
+    """Would :meth:`NodeCore.handle` of a node configured ``c`` act on a message of id ``msgid`` from
+    ``(sysid, compid)``? The shell's pre-filter (:mod:`mpf_outer.datagrams`) decodes only these; the
+    others the node would ignore."""
+    if sysid == c.vehicle_sysid and compid == 1:
+        return msgid in _FROM_VEHICLE
+    if sysid == c.target_sysid and msgid in _FROM_TARGET:
+        return True
+    if msgid == M.MAVLINK_MSG_ID_DEBUG_VECT and sysid in c.neighbours:
+        return True
+    return msgid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT and compid == 1 and sysid != c.vehicle_sysid \
+        and (sysid in c.fleet_sysids or sysid in c.neighbours)
 
 
 @dataclass
@@ -196,8 +220,8 @@ class NodeCore:
         self.stats = NodeStats()
         self.log: list = []                 # STATUSTEXT history, for tests and the operator log
         self._out: list = []
-        self.autopilot = AutopilotSession(c.vehicle_sysid, c.profile, c.command_retry_s, c.command_attempts,
-                                          c.auto_engage, c.pre_stream_s, emit=self._out.append, say=self._tell)
+        self.autopilot = AutopilotSession(c.vehicle_sysid, c.profile, c.command_retry_s, c.command_attempts, c.auto_engage,
+                                          c.pre_stream_s, c.quiet_streams, emit=self._out.append, say=self._tell)
         self.nav = OwnNavigation(c.origin, c.telemetry_timeout_s, c.latency_compensation, c.nav_delay_s)
         self.target_feed = TargetFeed(self.estimator, c.origin, c.cog_min_speed_ms, c.target_fields,
                                       count=self.stats.count)
