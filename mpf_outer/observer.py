@@ -52,25 +52,35 @@ class SecondOrderAxis:
     are blocks of expm([[A, I, 0], [0, 0, I], [0, 0, 0]] dt).
     """
 
+    CACHE_SIZE = 64     # distinct step lengths kept (a node's poses come at a few: whole milliseconds apart)
+
     def __init__(self, k1: float, k2: float):
         if not (k1 > 0.0 and k2 > 0.0):
             raise ValueError(f"observer gains must be > 0, got k1={k1}, k2={k2}")
         self.k1, self.k2 = float(k1), float(k2)
         self._dt = None
         self._m = None
+        self._cache: dict = {}   # dt in whole nanoseconds -> the matrices of the first dt seen there
 
     def _matrices(self, dt: float):
-        # t - t_prev jitters in the last bits; recompute only for a really new dt.
-        if self._dt is None or abs(dt - self._dt) > 1e-9 * max(dt, 1e-3):
+        # t - t_prev jitters in the last bits, and a node's poses (stamped in whole milliseconds, on a
+        # wall-clock loop) alternate between a few step lengths: keep each one's matrices (a 6 x 6
+        # matrix exponential is most of the observer's cost), recomputing only for a really new dt.
+        key = round(dt * 1e9)
+        m = self._cache.get(key)
+        if m is None:
             M = np.zeros((6, 6))
             M[:2, :2] = [[-self.k1, 1.0], [-self.k2, 0.0]]
             M[:2, 2:4] = np.eye(2)
             M[2:4, 4:6] = np.eye(2)
             E = expm(M * dt)
             phi, gam, lam = E[:2, :2], E[:2, 2:4], E[:2, 4:6] / dt
-            self._m = tuple(float(v) for v in (*phi.ravel(), *gam.ravel(), *lam.ravel()))
-            self._dt = dt
-        return self._m
+            m = tuple(float(v) for v in (*phi.ravel(), *gam.ravel(), *lam.ravel()))
+            if len(self._cache) >= self.CACHE_SIZE:
+                self._cache.clear()
+            self._cache[key] = m
+        self._m, self._dt = m, dt
+        return m
 
     def step(self, y_hat: float, d_hat: float, y0: float, y1: float, rate: float, dt: float) -> tuple[float, float]:
         """Advance over dt with the measurement going from y0 to y1 and the known rate held."""

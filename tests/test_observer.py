@@ -26,6 +26,24 @@ def test_axis_step_is_the_exact_solution_for_a_linear_measurement():
     assert np.allclose(got, sol.y[:, -1], atol=1e-10)
 
 
+def test_axis_keeps_the_matrices_of_each_step_length_a_node_alternates_between(monkeypatch):
+    """A node on a wall-clock loop gets poses 95, 100, 105 ms apart (whole milliseconds): each step
+    length's exponential is computed once, and a step gives what a fresh axis gives for it."""
+    from mpf_outer import observer
+
+    calls = []
+    real = observer.expm
+    monkeypatch.setattr(observer, "expm", lambda a: calls.append(1) or real(a))
+    ax = SecondOrderAxis(2.0, 1.0)
+    x = (1.0, -0.3)
+    for k in range(60):
+        dt = (0.095, 0.1, 0.105)[k % 3] + 1e-15 * (k % 7)          # and the last bits of t - t_prev
+        want = SecondOrderAxis(2.0, 1.0).step(*x, 2.5, 2.6, 0.4, dt)
+        x = ax.step(*x, 2.5, 2.6, 0.4, dt)
+        assert x == pytest.approx(want, rel=1e-12)
+    assert len(calls) == 3 + 60                                 # three for the axis, one per fresh axis
+
+
 @pytest.mark.parametrize("dt", [0.01, 0.1, 1.0, 10.0])
 def test_axis_is_stable_for_any_step(dt):
     ax = SecondOrderAxis(2.0, 1.0)
