@@ -143,7 +143,7 @@ class SweepDir:
         try:
             import tomli_w
             (self.path / "fleet.toml").write_text(tomli_w.dumps(grid.fleet))
-        except (ImportError, TypeError, ValueError):
+        except (ImportError, TypeError, ValueError):   # a reader's copy only: sweep.json holds the fleet
             pass
 
     def _read_rows(self) -> tuple:
@@ -418,11 +418,9 @@ def run_sweep(grid: Grid, out, *, workers: int | None = None, scheduler: str | N
         print(f"sweep: {report.skipped} of {len(runs)} runs already in {d.rows_path}, skipped", file=sys.stderr,
               flush=True)
     try:
-        if not todo:
-            pass
-        elif scheduler:
+        if todo and scheduler:
             run_dask(todo, scheduler, deliver, retries=retries, timeout_s=timeout_s)
-        else:
+        elif todo:
             run_local(todo, min(workers or os.cpu_count() or 1, len(todo)), deliver, timeout_s=timeout_s)
     except KeyboardInterrupt:
         print(f"\nsweep: interrupted; {len(d.done)} runs are in {d.rows_path}: the same command resumes",
