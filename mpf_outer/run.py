@@ -623,10 +623,7 @@ class WallLoop:
         self.shells, self.speedup = shells, speedup
         self.sel = selectors.DefaultSelector()
         self.fds = []
-        for sh in shells:
-            for fd, link in sh.readable:
-                self.sel.register(fd, selectors.EVENT_READ, (sh, link))
-                self.fds.append(fd)
+        self._register()
         self.polled = len(self.fds) < sum(sh.n_links for sh in shells)   # links without a descriptor
         self.mono0 = time.monotonic()
         self.t = 0.0
@@ -636,6 +633,25 @@ class WallLoop:
 
     def now(self) -> float:
         return (time.monotonic() - self.mono0) * self.speedup
+
+    def _register(self) -> None:
+        """Watch every link's descriptor as it is now: at the start, and every ``SAFETY_S`` after, for a
+        link whose descriptor changes (a ``tcpin:`` link answers its client on the socket it accepted,
+        a ``tcp:`` or serial link reopens)."""
+        import selectors
+
+        now = {fd: (sh, link) for sh in self.shells for fd, link in sh.readable}
+        watched = self.sel.get_map()
+        for fd in [fd for fd in watched if fd not in now]:
+            self.sel.unregister(fd)
+        for fd, data in now.items():
+            key = watched.get(fd)
+            if key is None:
+                self.sel.register(fd, selectors.EVENT_READ, data)
+            elif key.data != data:
+                self.sel.modify(fd, selectors.EVENT_READ, data)
+        self.fds = list(now)
+        self._registered = time.monotonic()
 
     def _take(self, events, t_wake: float) -> None:
         for key, _ in events:
@@ -661,7 +677,9 @@ class WallLoop:
             for sh, d in due.items():        # what is due now joins what was read
                 if d <= t or self.polled:
                     read.setdefault(sh, t_wake)
-            while urgent or read:
+            budget = len(self.shells)        # one pass serves each node at most once (on average), then
+            while (urgent or read) and budget > 0 and not stop:      # stop and the timers are looked at
+                budget -= 1
                 if urgent:
                     sh = next(iter(urgent))
                     t_pose = urgent.pop(sh)
@@ -679,6 +697,10 @@ class WallLoop:
             wait = min(0.05, max(0.0, (min(due.values()) - t) / self.speedup))
             if self.polled:
                 wait = min(wait, 0.005)
+            if urgent or read:               # the pass ran out with nodes still waiting: no sleep
+                wait = 0.0
+            if time.monotonic() - self._registered >= self.SAFETY_S:
+                self._register()
             if self.fds:
                 events = select(wait)
                 self._take(events, time.perf_counter())
