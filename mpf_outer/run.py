@@ -73,7 +73,7 @@ def _csv_row(t: float, node) -> list:
     d_v = sp.d_v_hat_ned_ms or (nan,) * 2
     d_w = sp.d_w_hat_rads or (nan,)
     pos = node.pose.pos_ned_m if node.pose is not None else (nan, nan)
-    est = node.estimator.estimate(t)
+    est = node.target_estimate(t)
     tgt = (nan,) * 6 if est is None else (*est.pos_ned_m[:2], est.yaw_rad, *est.vel_ned_ms[:2], est.yaw_rate_rads)
     speed, rate = node.applied
     offset = node.fleet_offset_s
@@ -530,6 +530,7 @@ class NodeShell:
                 runs = json.loads(open(path).read()).get("runs", [])
             except (OSError, ValueError):
                 runs = []
+        self.node.target_feed.flush()           # a fix heard after the last step counts too
         st = self.node.stats
         runs.append({"clock": "lockstep" if lockstep_run else "wall", "t_end_s": round(t, 3),
                      "wall_s": None if wall_s is None else round(wall_s, 2),
