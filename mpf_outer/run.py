@@ -146,12 +146,17 @@ class Link:
     pymavlink's ``recv_match``: each datagram is split into frames by their headers
     (:mod:`mpf_outer.datagrams`) and only the frames ``wants(sysid, compid, msgid)`` accepts are
     decoded (by pymavlink, with its CRC and signing checks); the others are counted in ``filtered``
-    and handed raw to ``tap`` (the tlog), undecoded. Serial and TCP links, streams rather than
-    datagrams, go through ``recv_match`` as before and are not filtered.
+    and dropped undecoded. Serial and TCP links, streams rather than datagrams, go through
+    ``recv_match`` as before and are not filtered.
+
+    ``tap`` (the tlog) gets the bytes of every frame the link takes, in the order they came: those
+    decoded as pymavlink checked them, those filtered as they arrived (their CRC unchecked, so a
+    corrupt one is in the log as it was on the wire; a reader counts it as bad data). Bad data
+    and the lockstep clock (component ``LOCKSTEP_COMPID``, the SITL's, not the vehicle's) are not.
     """
 
     wants = None                             # (sysid, compid, msgid) -> bool: the frames worth decoding; None: all
-    tap = None                               # frame bytes of what ``wants`` drops (the tlog), or None
+    tap = None                               # the bytes of every frame taken, in order (the tlog), or None
     filtered = 0                             # frames dropped undecoded: nothing the node would act on
     _udp = False
     MAX_PER_READ = 500                       # then the loop gets a turn (a flood cannot starve it)
@@ -192,7 +197,12 @@ class Link:
             if msg.get_type() == "BAD_DATA":
                 self.bad += 1
                 continue
+            self._tap(msg)
             yield msg
+
+    def _tap(self, msg) -> None:
+        if self.tap is not None and msg.get_srcComponent() != lockstep.LOCKSTEP_COMPID:
+            self.tap(msg.get_msgbuf())
 
     def _datagrams(self):
         """The good messages of every datagram waiting, what ``wants`` drops left undecoded."""
@@ -225,7 +235,7 @@ class Link:
                         self.bad += 1        # unsigned on a signed link: bad data, whatever it is
                     else:
                         self.filtered += 1
-                        if tap is not None:
+                        if tap is not None and compid != lockstep.LOCKSTEP_COMPID:
                             tap(data[start:end])
                     continue
                 if not flags_ok:
@@ -236,6 +246,8 @@ class Link:
                 except Exception:            # CRC, signature, length: pymavlink's MAVError (or worse)
                     self.bad += 1
                     continue
+                if tap is not None and compid != lockstep.LOCKSTEP_COMPID:
+                    tap(data[start:end])
                 yield msg
 
     def _robust(self, mav, data: bytes):
@@ -253,6 +265,7 @@ class Link:
             if msg.get_type() == "BAD_DATA":
                 self.bad += 1
             else:
+                self._tap(msg)
                 yield msg
 
 
@@ -365,7 +378,7 @@ class NodeShell:
     def set_filters(self) -> None:
         """Each link decodes only what the node would act on (:func:`mpf_outer.node.wanted`): on the vehicle
         link also the lockstep clock; on the others not our own autopilot heard again. What is
-        dropped still goes to the tlog, raw."""
+        dropped still goes to the tlog, raw (each link writes what it takes, in order: :class:`Link`)."""
         from .node import wanted
 
         cfg, vid = self.node.config, self.vid
@@ -452,7 +465,7 @@ class NodeShell:
 
     def _read_link(self, link) -> list:
         msgs = list(link.read())
-        if self.tlog is not None:
+        if self.tlog is not None and link.tap is None:       # (set_filters gives each link the tlog)
             for msg in msgs:
                 if msg.get_srcComponent() != lockstep.LOCKSTEP_COMPID:
                     self.tlog.write(msg.get_msgbuf())

@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
 
 from mpf_outer import datagrams  # noqa: E402
 from mpf_outer import mavlink_adapter as ma  # noqa: E402
+from mpf_outer.lockstep import LOCKSTEP_COMPID  # noqa: E402
 from mpf_outer.node import NodeConfig, NodeCore, wanted  # noqa: E402
 
 ORIGIN = (41.185, -8.705, 0.0)
@@ -143,17 +144,21 @@ def test_the_link_decodes_only_what_is_wanted_and_keeps_every_check(key):
         corrupt = bytearray(_gpi().pack(_mav(key=good)))
         corrupt[14] ^= 0xFF                                 # a payload byte: the CRC fails
         sent.append(bytes(corrupt))
+        sent.append(_gpi().pack(_mav(comp=LOCKSTEP_COMPID, key=good)))   # the SITL's clock: taken, not logged
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             for d in sent:
                 s.sendto(bytes(d), ("127.0.0.1", port))
             got = _read_all(link, len(sent) + 1)
             assert link.conn.clients                        # a udpin link learns its peer, as pymavlink's
+        # the tlog's tap: every frame taken (decoded or filtered), in the order it came
         if key is None:                 # an unsigned link takes signed frames unchecked (as pymavlink does)
-            assert [m.get_type() for m in got] == ["GLOBAL_POSITION_INT"] * 2
-            assert link.filtered == 2 and len(tapped) == 2 and link.bad == 4
+            assert [m.get_type() for m in got] == ["GLOBAL_POSITION_INT"] * 3
+            assert link.filtered == 2 and link.bad == 4
+            assert tapped == [bytes(sent[k]) for k in (0, 1, 2, 3)]
         else:
-            assert [m.get_type() for m in got] == ["GLOBAL_POSITION_INT"]
-            assert link.filtered == 1 and tapped == [bytes(sent[1])] and link.bad == 6
+            assert [m.get_type() for m in got] == ["GLOBAL_POSITION_INT"] * 2
+            assert link.filtered == 1 and link.bad == 6
+            assert tapped == [bytes(sent[k]) for k in (0, 1)]
     finally:
         link.conn.close()
 

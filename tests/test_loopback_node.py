@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+from mpf_outer.lockstep import LOCKSTEP_COMPID
 
 
 def _free_pair():
@@ -61,13 +62,18 @@ def test_node_drives_the_sitl_onto_its_moving_path(tmp_path):
         os.environ["MAVLINK20"] = "1"
         from pymavlink import mavutil
         log = mavutil.mavlink_connection(str(tmp_path / "node1.tlog"))
-        kinds = {}
+        kinds, stamps, comps = {}, [], set()
         while True:
             msg = log.recv_match()
             if msg is None:
                 break
             kinds[msg.get_type()] = kinds.get(msg.get_type(), 0) + 1
+            stamps.append(msg._timestamp)
+            comps.add((msg.get_srcSystem(), msg.get_srcComponent()))
         log.close()
+        # in the order it came (frames decoded or filtered alike), without the SITL's lockstep clock
+        assert stamps == sorted(stamps) and kinds.get("BAD_DATA", 0) == 0
+        assert not any(c == LOCKSTEP_COMPID for _, c in comps), comps
         # everything sent (the control setpoints and the one zero setpoint on exit)...
         assert kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) == sent + 1
         assert "sent one zero setpoint" in out
