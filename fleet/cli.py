@@ -82,6 +82,8 @@ def _print_feasibility(sc) -> None:
 
     for line in feasibility_lines(sc):
         print("feasibility: " + line, flush=True)
+    for line in sc.nav_delay_mismatches():
+        print("navigation: " + line, flush=True)
 
 
 def _sim_progress(sc, show: bool):

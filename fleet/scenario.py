@@ -201,6 +201,27 @@ class Scenario:
     nodes: FleetNodes = None    # the nodes' part (mpf_outer.fleetfile), which the fields above repeat
     sea: Any = None             # sitl.sea.Sea (waves, turbulence) on top of the current, or None
 
+    def nav_delay_mismatches(self) -> list[str]:
+        """The vehicles whose navigation (``[navigation] delay_s``, none without ``[navigation]``)
+        is not as old as the nodes are told (``[node] nav_delay_s``), each as a sentence to print
+        before a run: a node dead-reckons its pose over the age it is told, so a wrong one moves
+        it ahead of (or behind) its vehicle by that much of its motion. Telling a node wrong is a
+        fair experiment (the README's "untold" figures are one), so this warns, not refuses."""
+        told = float(self.node.get("nav_delay_s", 0.0))
+        by_age: dict = {}                   # the navigation's age -> the vehicles with it
+        for v in self.vehicles:
+            actual = v.navigation.delay_s if v.navigation is not None else 0.0
+            if abs(actual - told) > 1e-9:
+                by_age.setdefault(actual, []).append(str(v.id))
+        out = []
+        for actual, ids in by_age.items():
+            who = f"vehicle {ids[0]}'s" if len(ids) == 1 else f"vehicles {', '.join(ids)}'"
+            how = "too far ahead" if told > actual else "too little"
+            out.append(f"{who} navigation reports its solution {actual:g} s old, but the nodes are told "
+                       f"[node] nav_delay_s = {told:g} s: they dead-reckon {abs(told - actual):g} s {how} "
+                       f"(give [navigation] delay_s and [node] nav_delay_s the same age)")
+        return out
+
     def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None,
                        noise_free: bool = False, patch: dict | None = None) -> "Scenario":
         """The same scenario with another seed / duration, without measurement noise and loss, or with

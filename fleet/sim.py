@@ -417,7 +417,15 @@ def _navigation(sc: Scenario, fleet: _Fleet, i: int, t: float, st, dim: int):
     :meth:`mpf_outer.ownnav.OwnNavigation.predict` does on a node."""
     nav = fleet.navs[i]
     if nav is None:
-        return st.pos_ned_m, st.R
+        if fleet.predictors is None:
+            return st.pos_ned_m, st.R
+        # told of a delay the truth does not have: the node dead-reckons the pose it is given as if
+        # it were nav_delay_s old, as a node would against the SITL (Scenario.nav_delay_mismatches)
+        vn, ve = _ground_velocity_ne(sc, st, t)
+        _, (north, east), yaw = fleet.predictors[i].predict(t - fleet.nav_delay_s, st.pos_ned_m, st.yaw_rad,
+                                                            (vn, ve), float(st.rates_rads[-1]), t, 0.0)
+        pos = np.array([north, east]) if dim == 2 else np.array([north, east, st.pos_ned_m[2]])
+        return pos, rotation(yaw, dim)
     if fleet.predictors is None:
         nav.record(t, st.pos_ned_m, st.yaw_rad)
     else:

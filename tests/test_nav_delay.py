@@ -78,3 +78,23 @@ def test_the_simulated_node_that_knows_its_navigation_age_steers_as_if_there_wer
     assert late > 2.0 * exact                 # 0.6 s behind at 1.4 m/s: the error grows by a multiple
     assert told < exact + 0.1 * (late - exact)       # (measured: 0.34 m against 0.33 exact and 1.9 late)
     assert math.isfinite(told)
+
+
+def test_a_node_told_of_a_delay_its_navigation_does_not_have_is_warned_of_and_simulated_as_a_node_would_be(
+        tmp_path):
+    """Without ``[navigation]`` the vehicles' poses are the truth, of no age: a node told
+    ``nav_delay_s`` over MAVLink dead-reckons them ahead of the boat, and the simulation does the
+    same (as it did not before: it gave the truth whatever the node was told). The mismatch is
+    said before the run, per vehicle; the sea scenarios, told what their navigation has, say nothing."""
+    f = tmp_path / "told-wrong.toml"
+    f.write_text('extends = "paper-dob3"\nname = "told-wrong"\n[node]\nnav_delay_s = 0.6\n')
+    sc = load_scenario(str(f)).with_overrides(duration_s=300.0)
+    said = sc.nav_delay_mismatches()
+    assert said == ["vehicles 1, 2, 3' navigation reports its solution 0 s old, but the nodes are told "
+                    "[node] nav_delay_s = 0.6 s: they dead-reckon 0.6 s too far ahead (give [navigation] "
+                    "delay_s and [node] nav_delay_s the same age)"]
+    exact = _worst_p95(simulate(load_scenario("paper-dob3").with_overrides(duration_s=300.0)))
+    ahead = _worst_p95(simulate(sc))
+    assert ahead > 2.0 * exact                # 0.6 s ahead at 1.4 m/s, as 0.6 s behind is
+    for name in ("paper-dob3-sea", "paper-dob3-sea-rtk", "paper-exp2-sea", "paper-dob3"):
+        assert load_scenario(name).nav_delay_mismatches() == [], name
