@@ -268,7 +268,8 @@ class _Fleet:
         nav_delay_s = float((sc.nodes.node if sc.nodes is not None else {}).get("nav_delay_s", 0.0))
         return cls(
             nav_delay_s=nav_delay_s,
-            predictors=[PosePredictor() for _ in sc.vehicles] if nav_delay_s > 0.0 else None,
+            # (uncapped: a node stops on a pose older than its telemetry timeout; the simulation has none)
+            predictors=[PosePredictor(max_horizon_s=math.inf) for _ in sc.vehicles] if nav_delay_s > 0.0 else None,
             navs=[None if v.navigation is None else Navigation(v.navigation, np.random.default_rng(s))
                   for v, s in zip(sc.vehicles, nav_seeds)],
             poses=[None] * len(sc.vehicles),

@@ -24,8 +24,10 @@ predictor does:
 
 Without a TIMESYNC answer the node runs as before (the pose's least-delay
 stamp, no delay assumed): a missing answer costs the compensation, nothing
-else. The horizon is capped at ``max_horizon_s`` (1 s: the own-telemetry
-timeout, past which the node stops streaming anyway).
+else. The pose's age is capped at ``max_horizon_s`` (the own-telemetry timeout,
+past which the node stops streaming anyway), and carried on over the link's
+one-way delay from there: the horizon is at most ``max_horizon_s + d_down``, so
+that a pose the node still takes is never carried short of the instant it acts.
 """
 
 from __future__ import annotations
@@ -114,7 +116,7 @@ class PosePredictor:
     def predict(self, t_sample: float, pos, yaw: float, vel_ned, rate_measured: float,
                 t_act: float, d_down: float):
         """The pose ``(pos, yaw)`` sampled at ``t_sample``, carried to ``t_act``."""
-        horizon = min(max(0.0, t_act - t_sample), self.max_horizon_s)
+        horizon = min(max(0.0, t_act - t_sample), self.max_horizon_s + d_down)
         n = max(1, math.ceil(horizon / self.step_s)) if horizon > 0.0 else 0
         north, east = float(pos[0]), float(pos[1])
         vn, ve = float(vel_ned[0]), float(vel_ned[1])

@@ -56,8 +56,12 @@ def test_before_a_setpoint_acts_the_measured_rate_carries_the_pose_and_the_horiz
     p.sent(1.0, -1.0)                   # acts from 1.3 s only
     _, _, yaw = p.predict(1.0, (0.0, 0.0), 0.0, (0.0, 0.0), rate_measured=0.2, t_act=1.3, d_down=0.3)
     assert yaw == pytest.approx(0.2 * 0.3)
+    # a pose older than the cap is carried the cap, then over the link delay to the instant it acts
     t, _, yaw = p.predict(1.0, (0.0, 0.0), 0.0, (0.0, 0.0), rate_measured=0.2, t_act=9.0, d_down=0.3)
-    assert t == pytest.approx(1.5) and yaw == pytest.approx(0.2 * 0.3 - 1.0 * 0.2)
+    assert t == pytest.approx(1.8) and yaw == pytest.approx(0.2 * 0.3 - 1.0 * 0.5)
+    # a pose at the cap's age, across a 0.3 s link, is carried all the way (it was cut 0.3 s short)
+    t, _, _ = p.predict(1.0, (0.0, 0.0), 0.0, (0.0, 0.0), rate_measured=0.2, t_act=1.8, d_down=0.3)
+    assert t == pytest.approx(1.8)
 
 
 def _run_delayed(compensate: bool, delay_s=0.25, jitter_s=0.05, seconds=300.0):
