@@ -13,8 +13,9 @@ wherever it runs. Every cell is validated by the project's loader before anythin
 ``DIR`` holds:
 
 * ``sweep.json``: the sweep's definition (the base fleet file's hash, the duration, the parameters and
-  their values, the seeds) and the merged base fleet file; a rerun with another definition in the
-  same DIR is refused, so results of two sweeps never mix;
+  their values, the seeds, and the hash of the code that makes the runs, ``fleet.sweepgrid.code_sha256``)
+  and the merged base fleet file; a rerun with another definition in the same DIR is refused, so
+  results of two sweeps, or of two versions of the code, never mix;
 * ``fleet.toml``: the base fleet file as run (``extends`` resolved, the duration applied);
 * ``rows.csv``: one row per finished run, appended and flushed as each finishes: ``run`` (the run's
   key, a hash of the base file, the duration, the cell's values and the seed), ``seed``, one column
@@ -81,11 +82,11 @@ def run_one(fleet: dict, seed: int) -> dict:
 
 
 def _probe() -> str:
-    """What a Dask worker answers before the runs: that it can import the simulation."""
-    import mpf_outer
-
+    """What a Dask worker answers before the runs: that it can import the simulation, and the hash of
+    the code it would run them with."""
     from . import sim  # noqa: F401
-    return mpf_outer.__version__
+    from .sweepgrid import code_sha256
+    return code_sha256()
 
 
 # -- the directory ------------------------------------------------------------------
@@ -128,7 +129,8 @@ class SweepDir:
             diff = [k for k in new if old.get(k) != new[k]]
             if diff:
                 words = {"base": "the fleet file's name", "base_sha256": "the fleet file's content",
-                         "duration_s": "--duration", "params": "the --param grid", "seeds": "--seeds"}
+                         "duration_s": "--duration", "params": "the --param grid", "seeds": "--seeds",
+                         "code_sha256": "the code (mpf-outer's sources: an edit, or another version)"}
                 raise MpfError(f"{self.path}: holds a sweep of another definition ({', '.join(words[k] for k in diff)}"
                                f" differ{'s' if len(diff) == 1 else ''}; sweep.json has what it was): give another "
                                f"--out, or repeat that sweep's arguments to resume it")
@@ -292,9 +294,10 @@ def _die_with_parent(parent_pid: int | None) -> None:
 
 
 def run_local(runs: list, workers: int, deliver, timeout_s: float | None = None) -> None:
-    """Every run on a pool of ``workers`` processes (:func:`_pool_context`; in this process for one worker),
-    ``deliver(run, metrics_or_exception)`` as each finishes."""
-    if workers <= 1:
+    """Every run on a pool of ``workers`` processes (:func:`_pool_context`; in this process for one worker
+    without ``timeout_s``), ``deliver(run, metrics_or_exception)`` as each finishes. Past ``timeout_s``
+    the pool's processes are stopped, a hung run with them, and TimeoutError raised."""
+    if workers <= 1 and timeout_s is None:
         for r in runs:
             try:
                 m = run_one(r.fleet, r.seed)
@@ -307,7 +310,7 @@ def run_local(runs: list, workers: int, deliver, timeout_s: float | None = None)
 
     ctx = _pool_context()
     parent = os.getpid() if ctx.get_start_method() == "fork" else None
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_die_with_parent,
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, initializer=_die_with_parent,
                              initargs=(parent,)) as pool:
         futures = {pool.submit(run_one, r.fleet, r.seed): r for r in runs}
         try:
@@ -317,15 +320,22 @@ def run_local(runs: list, workers: int, deliver, timeout_s: float | None = None)
                     raise MpfError("a process of the pool died (killed?): the runs finished are in rows.csv; "
                                    "rerun the same command to run the rest")
                 deliver(futures[f], f.result() if exc is None else exc)
+        except TimeoutError:
+            # the pool's exit waits for the runs still going, a hung one for good: stop its processes
+            # (Python 3.11 has no public call for it; 3.14's terminate_workers does the same)
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
+            raise
         finally:
             for f in futures:
                 f.cancel()
 
 
 def run_dask(runs: list, scheduler: str, deliver, retries: int = 2, timeout_s: float | None = None,
-             connect_timeout_s: float = 30.0) -> None:
+             connect_timeout_s: float = 30.0, code_sha256: str | None = None) -> None:
     """Every run as a task of the Dask cluster at ``scheduler`` (``distributed.Client``), keyed by the
-    run's key; ``deliver`` as each finishes. Lost workers' tasks are re-run by the scheduler."""
+    run's key; ``deliver`` as each finishes. Lost workers' tasks are re-run by the scheduler. With
+    ``code_sha256``, a worker that would run other code (``_probe``) is refused before any run."""
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -341,9 +351,16 @@ def run_dask(runs: list, scheduler: str, deliver, retries: int = 2, timeout_s: f
         if workers:
             try:
                 client.submit(_probe, pure=False).result(timeout=connect_timeout_s * 4)
+                theirs = client.run(_probe)           # every worker's, not only the one that ran the task
             except Exception as exc:     # noqa: BLE001 (whatever it is, it is said, with the scheduler)
                 raise MpfError(f"--scheduler {scheduler}: its workers cannot run the simulation (is mpf-outer "
                                f"installed there?): {type(exc).__name__}: {exc}") from None
+            other = sorted(w for w, h in theirs.items() if h != code_sha256)
+            if code_sha256 is not None and other:
+                raise MpfError(f"--scheduler {scheduler}: {len(other)} of {len(theirs)} workers run other code "
+                               f"than this sweep (sources' hash {str(theirs[other[0]])[:12]} at {other[0]}, "
+                               f"{code_sha256[:12]} here): install this version on the workers, so that the "
+                               f"rows are this code's")
         by_key = {f"mpf-run-{r.key}": r for r in runs}
         futures = client.map(run_one, [r.fleet for r in runs], [r.seed for r in runs], key=list(by_key),
                              retries=retries, pure=False)
@@ -419,7 +436,7 @@ def run_sweep(grid: Grid, out, *, workers: int | None = None, scheduler: str | N
               flush=True)
     try:
         if todo and scheduler:
-            run_dask(todo, scheduler, deliver, retries=retries, timeout_s=timeout_s)
+            run_dask(todo, scheduler, deliver, retries=retries, timeout_s=timeout_s, code_sha256=grid.code_sha256)
         elif todo:
             run_local(todo, min(workers or os.cpu_count() or 1, len(todo)), deliver, timeout_s=timeout_s)
     except KeyboardInterrupt:

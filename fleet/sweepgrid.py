@@ -194,6 +194,30 @@ def fleet_sha256(d: dict) -> str:
     return h.hexdigest()
 
 
+_CODE_SHA256 = None
+
+
+def code_sha256() -> str:
+    """The hash of the code a run is made by: every source file of ``mpf_outer``, ``fleet`` and
+    ``sitl`` (``.py``, and the built-in scenarios' ``.toml``), by path and content. Installed from
+    a checkout, a wheel or a worker's copy alike, the same sources give the same hash; an edit
+    anywhere gives another (computed once per process)."""
+    global _CODE_SHA256
+    if _CODE_SHA256 is None:
+        import fleet
+        import mpf_outer
+        import sitl
+        h = hashlib.sha256()
+        for pkg in (mpf_outer, fleet, sitl):
+            root = FsPath(pkg.__file__).parent
+            for f in sorted(root.rglob("*")):
+                if f.suffix in (".py", ".toml") and "__pycache__" not in f.parts and f.is_file():
+                    h.update(f"{pkg.__name__}/{f.relative_to(root).as_posix()}\0".encode())
+                    h.update(f.read_bytes())
+        _CODE_SHA256 = h.hexdigest()
+    return _CODE_SHA256
+
+
 @dataclass(frozen=True)
 class Run:
     """One run: its key, the cell's values (path -> value), its seed and the fleet file it runs."""
@@ -217,12 +241,13 @@ class Grid:
     duration_s: float | None
     cells: tuple          # one dict (the cell's fleet file) per cell, in grid order
     values: tuple         # the cells' values, same order
+    code_sha256: str = ""  # the code the runs are made by (code_sha256())
 
     @property
     def definition(self) -> dict:
         return {"base": self.base, "base_sha256": self.base_sha256, "duration_s": self.duration_s,
                 "params": {p.path: [toml_text(v) for v in p.values] for p in self.params},
-                "seeds": list(self.seeds)}
+                "seeds": list(self.seeds), "code_sha256": self.code_sha256}
 
     def runs(self) -> list:
         out = []
@@ -287,7 +312,7 @@ def plan(base: str, param_specs, seeds, duration_s: float | None = None) -> Grid
     seeds = tuple(seeds)
     if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
         raise ConfigError(f"--seeds: one or more seeds (integers >= 0), got {list(seeds)}")
-    return Grid(str(base), sha, fleet, params, seeds, duration_s, tuple(cells), tuple(values))
+    return Grid(str(base), sha, fleet, params, seeds, duration_s, tuple(cells), tuple(values), code_sha256())
 
 
 __all__ = [
@@ -295,6 +320,7 @@ __all__ = [
     "Param",
     "Run",
     "cell_text",
+    "code_sha256",
     "fleet_sha256",
     "parse_param",
     "parse_path",

@@ -364,6 +364,69 @@ def test_another_sweep_in_the_same_directory_is_refused(small, tmp_path):
     assert run_sweep(same, out, workers=1, progress=False).skipped == 2
 
 
+def test_rows_of_other_code_are_not_resumed_into(small, tmp_path, monkeypatch):
+    """The code that makes the runs is part of the definition: an edit to mpf-outer between two
+    invocations would otherwise mix two codes' rows in one rows.csv under the same run keys."""
+    import fleet.sweepgrid
+    out = tmp_path / "out"
+    grid = plan(small, ["controller.k_c=0.05"], range(1, 2))
+    assert len(grid.code_sha256) == 64 and grid.code_sha256 == fleet.sweepgrid.code_sha256()
+    run_sweep(grid, out, workers=1, progress=False)
+    monkeypatch.setattr(fleet.sweepgrid, "_CODE_SHA256", "0" * 64)      # as after an edit
+    with pytest.raises(MpfError, match=r"another definition \(the code \(mpf-outer's sources"):
+        run_sweep(plan(small, ["controller.k_c=0.05"], range(1, 2)), out, workers=1, progress=False)
+
+
+def test_a_dask_worker_with_other_code_is_refused_before_any_run(small, dask_cluster, tmp_path, monkeypatch):
+    import fleet.sweepgrid
+    _, client = dask_cluster
+    monkeypatch.setattr(fleet.sweepgrid, "_CODE_SHA256", "0" * 64)      # this side edited, the workers not
+    grid = plan(small, ["controller.k_c=0.05"], range(1, 3))
+    with pytest.raises(MpfError, match=r"2 of 2 workers run other code than this sweep"):
+        run_sweep(grid, tmp_path, scheduler=client.scheduler.address, progress=False, timeout_s=BOUND_S)
+    assert _rows(tmp_path) == []
+
+
+def _hang(fleet_dict, seed):
+    """A run that never returns, which says where it runs: its pid in a file named for the fleet."""
+    import tempfile
+    Path(tempfile.gettempdir(), f"{fleet_dict['name']}-{seed}.pid").write_text(str(os.getpid()))
+    time.sleep(3600)
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+def test_a_hung_run_is_stopped_at_the_time_bound_with_its_process(tmp_path, monkeypatch):
+    """``timeout_s`` bounds the sweep even when a run never returns: the pool's exit used to wait for
+    it for good. Its process is stopped, on one worker (which then runs in a pool) as on two."""
+    import tempfile
+
+    import fleet.sweep
+    monkeypatch.setattr(fleet.sweep, "run_one", _hang)
+    for workers in (1, 2):
+        name = f"mpf-hang-{os.getpid()}-{workers}"
+        f = tmp_path / f"{name}.toml"
+        f.write_text(SMALL.replace('name = "sweep-small"', f'name = "{name}"'))
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError):
+            run_sweep(plan(str(f), ["controller.k_c=0.05"], range(1, 3)), tmp_path / f"w{workers}",
+                      workers=workers, progress=False, timeout_s=5.0)
+        assert time.monotonic() - t0 < 40.0
+        pids = [int(p.read_text()) for p in Path(tempfile.gettempdir()).glob(f"{name}-*.pid")]
+        assert 1 <= len(pids) <= workers                # (a pool slow to start on a loaded machine: fewer)
+        deadline = time.monotonic() + 10.0
+        while any(_running(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(_running(p) for p in pids), pids
+        for p in Path(tempfile.gettempdir()).glob(f"{name}-*.pid"):
+            p.unlink()
+
+
 # -- the command line -------------------------------------------------------------------------
 
 def test_without_matplotlib_the_sweep_says_so_and_draws_nothing(small, tmp_path, monkeypatch, capsys):
