@@ -8,9 +8,11 @@ different moments on different computers would.
 
 from __future__ import annotations
 
+import hashlib
 import heapq
 import math
 import random
+import time
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -37,6 +39,17 @@ class Wire:
 
     def __call__(self, msgs):
         return [self.dec.decode(bytearray(m.pack(self.enc))) for m in msgs]
+
+
+def sender(sysid: int, compid: int, key: str | None = None):
+    """A MAVLink packer for one sender, signing with ``key`` as ``mpf-outer --key`` does (sha256 of
+    the text; None: unsigned), its timestamp now (MAVLink 2 signing's 10 us since 2015)."""
+    mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if key is not None:
+        mav.signing.secret_key = hashlib.sha256(key.encode()).digest()
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+    return mav
 
 
 def quiet_estimator() -> TargetEstimator:

@@ -2,7 +2,6 @@
 decoded, and every guarantee of the full decode kept (bad data, signing, foreign systems)."""
 
 import argparse
-import hashlib
 import os
 import socket
 import time
@@ -17,16 +16,13 @@ from mpf_outer import mavlink_adapter as ma  # noqa: E402
 from mpf_outer.lockstep import LOCKSTEP_COMPID  # noqa: E402
 from mpf_outer.node import NodeConfig, NodeCore, wanted  # noqa: E402
 
+from .nodeloop import sender  # noqa: E402
+
 ORIGIN = (41.185, -8.705, 0.0)
 
 
 def _mav(src=1, comp=1, key=None):
-    mav = M.MAVLink(None, srcSystem=src, srcComponent=comp)
-    if key is not None:
-        mav.signing.secret_key = hashlib.sha256(key.encode()).digest()
-        mav.signing.sign_outgoing = True
-        mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
-    return mav
+    return sender(src, comp, key)
 
 
 def _gpi():

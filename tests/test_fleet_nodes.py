@@ -187,7 +187,6 @@ def test_example_fleet_files_are_valid():
 @pytest.mark.parametrize("what", ["neighbour value", "target pose"])
 def test_with_a_key_unsigned_and_wrongly_signed_messages_are_dropped_and_counted(what):
     import argparse
-    import hashlib
     import time
 
     os.environ["MAVLINK20"] = "1"
@@ -196,24 +195,19 @@ def test_with_a_key_unsigned_and_wrongly_signed_messages_are_dropped_and_counted
     from mpf_outer import mavlink_adapter as ma
     from mpf_outer.run import Link
 
+    from .nodeloop import sender
+
     port = _free_pair()
     args = argparse.Namespace(baud=57600, key="fleet-secret")
     link = Link("mesh", f"udpin:127.0.0.1:{port}", args, 1, 191)
     try:
         src, comp = (2, 191) if what == "neighbour value" else (100, 1)
 
-        def sender(key):
-            mav = M.MAVLink(None, srcSystem=src, srcComponent=comp)
-            if key is not None:
-                mav.signing.secret_key = hashlib.sha256(key.encode()).digest()
-                mav.signing.sign_outgoing = True
-                mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
-            return mav
         msg = ma.neighbour_message(123.0, 1.0, 1.7e9) if what == "neighbour value" else \
             M.MAVLink_global_position_int_message(1000, 411850000, -87050000, 0, 0, 50, 0, 0, 9000)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             for key in (None, "wrong-secret", "fleet-secret", None):
-                s.sendto(msg.pack(sender(key)), ("127.0.0.1", port))
+                s.sendto(msg.pack(sender(src, comp, key)), ("127.0.0.1", port))
             deadline, got = time.monotonic() + 2.0, []
             while time.monotonic() < deadline and link.bad + len(got) < 4:
                 got += list(link.read())
