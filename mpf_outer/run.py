@@ -160,6 +160,8 @@ class Link:
     filtered = 0                             # frames dropped undecoded: nothing the node would act on
     _udp = False
     MAX_PER_READ = 500                       # then the loop gets a turn (a flood cannot starve it)
+    MAX_BYTES_PER_READ = 65536               # ...or once this much is read: a datagram that is not whole
+                                             # frames costs pymavlink's parser ~0.6 ms a kilobyte
 
     def __init__(self, role: str, url: str, args, sysid: int, compid: int):
         from pymavlink import mavutil
@@ -208,7 +210,10 @@ class Link:
         """The good messages of every datagram waiting, what ``wants`` drops left undecoded."""
         conn = self.conn
         sock, mav, wants, tap, keyed = conn.port, conn.mav, self.wants, self.tap, self._keyed
+        budget = self.MAX_BYTES_PER_READ
         for _ in range(self.MAX_PER_READ):
+            if budget <= 0:
+                return
             try:
                 data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):
@@ -223,6 +228,7 @@ class Link:
                 conn.clients_last_alive[addr] = time.time()
             elif conn.broadcast:
                 conn.last_address = addr
+            budget -= len(data)
             if conn.first_byte:
                 conn.auto_mavlink_version(data)
             frames = datagrams.split(data)

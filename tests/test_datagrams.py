@@ -176,3 +176,24 @@ def test_a_flood_of_unwanted_datagrams_is_cheap_and_bounded():
         assert list(link.read()) == [] and link.filtered == 2 * link.MAX_PER_READ
     finally:
         link.conn.close()
+
+
+def test_a_flood_of_large_junk_datagrams_costs_one_turn_a_bounded_time():
+    """Junk is not whole frames, so it goes to pymavlink's robust parser, which costs about 0.6 ms a
+    kilobyte: 500 datagrams of 40 kB in one turn held the loop for seconds. A turn stops once
+    MAX_BYTES_PER_READ is read; the rest waits for the next turn, and every one is counted."""
+    from mpf_outer.run import Link
+
+    port = _free_port()
+    link = Link("vehicle", f"udpin:127.0.0.1:{port}", argparse.Namespace(baud=57600, key=None), 1, 191)
+    try:
+        junk = bytes(range(1, 251)) * 160                          # 40 kB, no frame in it
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+            for _ in range(3):
+                s.sendto(junk, ("127.0.0.1", port))
+        time.sleep(0.05)
+        assert list(link.read()) == [] and link.bad == 2         # 40 kB, then 80 kB: past the budget
+        assert list(link.read()) == [] and link.bad == 3
+    finally:
+        link.conn.close()
