@@ -216,8 +216,10 @@ class Link:
                 return
             try:
                 data, addr = sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return                       # (an ICMP port unreachable: nobody there yet, as pymavlink)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:   # an ICMP port unreachable for something we sent (nobody there
+                continue                     # yet): the socket's error, consumed; the datagrams behind it wait
             except OSError as exc:           # the link itself failing
                 self.bad += 1
                 self.errors += 1
@@ -457,6 +459,11 @@ class NodeShell:
         poses = self.node.stats.poses
         self._handle_n2k(t)
         held, self._held = self._held, []
+        # link by link (each link's in its order): what was read on an earlier wake, before the clock,
+        # would otherwise be handled first, and a target fix or a neighbour value stamped with the fleet
+        # time before or after this tick's SYSTEM_TIME depending on the machine's timing
+        rank = {id(link): k for k, link in enumerate(self.links.values())}
+        held.sort(key=lambda lm: rank.get(id(lm[0]), len(rank)))
         self._handle(held, t)
         self._step(t, self.node.stats.poses > poses, None)
         self.links["vehicle"].conn.mav.send(lockstep.ack_message(self.clock.tick, t))

@@ -45,14 +45,26 @@ class _Sink:
         pass
 
 
+MAX_REFUSALS_PER_BATCH = 64      # ICMP errors read past in one batch (each is one datagram of ours refused)
+
+
 def waiting_datagrams(sock, stats):
-    """Every datagram waiting on a non-blocking UDP socket, as (bytes, address); a receive that fails
-    (e.g. an ICMP port unreachable surfacing on recv) ends the batch and counts in ``stats.send_errors``."""
+    """Every datagram waiting on a non-blocking UDP socket, as (bytes, address). An ICMP port
+    unreachable (a datagram of ours that nobody took) surfaces on a receive: it is counted in
+    ``stats.send_errors`` and read past, so that the datagrams behind it are in this batch (under
+    lockstep, a batch cut short would move them to the next tick); any other failure ends the batch."""
+    refusals = 0
     while True:
         try:
             data, addr = sock.recvfrom(65535)
         except (BlockingIOError, InterruptedError):
             return
+        except ConnectionRefusedError:
+            stats.send_errors += 1
+            refusals += 1
+            if refusals > MAX_REFUSALS_PER_BATCH:
+                return
+            continue
         except OSError:
             stats.send_errors += 1
             return

@@ -197,3 +197,43 @@ def test_a_flood_of_large_junk_datagrams_costs_one_turn_a_bounded_time():
         assert list(link.read()) == [] and link.bad == 3
     finally:
         link.conn.close()
+
+
+def _refused_then(sock, frames):
+    """``sock`` (bound) with an ICMP port unreachable pending, then ``frames`` waiting behind it: it is
+    connected to a port nobody holds (an unconnected socket is not told), sent to, and then that port's
+    new holder sends the frames."""
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    port = peer.getsockname()[1]
+    peer.close()
+    sock.connect(("127.0.0.1", port))
+    sock.send(b"anyone?")
+    time.sleep(0.02)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as again:
+        again.bind(("127.0.0.1", port))
+        for f in frames:
+            again.sendto(bytes(f), sock.getsockname())
+    time.sleep(0.02)
+
+
+def test_a_refusal_on_a_socket_is_read_past_not_the_end_of_the_batch():
+    """An ICMP port unreachable surfaces on the next receive. It ended the node's turn on the link and
+    the SITL's batch, leaving what came behind it for the next read: under lockstep, the next tick."""
+    from types import SimpleNamespace
+
+    from mpf_outer.run import Link
+    from sitl.server import waiting_datagrams
+
+    link = Link("mesh", f"udpin:127.0.0.1:{_free_port()}", argparse.Namespace(baud=57600, key=None), 1, 191)
+    try:
+        _refused_then(link.conn.port, [_gpi().pack(_mav(2, 1)) for _ in range(2)])
+        assert [m.get_type() for m in link.read()] == ["GLOBAL_POSITION_INT"] * 2
+    finally:
+        link.conn.close()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sitl_side:
+        sitl_side.bind(("127.0.0.1", 0))
+        sitl_side.setblocking(False)
+        _refused_then(sitl_side, [b"one", b"two"])
+        stats = SimpleNamespace(send_errors=0)
+        assert [d for d, _ in waiting_datagrams(sitl_side, stats)] == [b"one", b"two"] and stats.send_errors == 1

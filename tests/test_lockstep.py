@@ -241,3 +241,39 @@ def test_a_stray_ack_is_no_node_and_a_planned_stop_holds_time_at_its_instant(loc
     finally:
         node.close()
         stray.close()
+
+
+def test_what_a_node_read_before_the_clock_is_handled_link_by_link_whenever_it_was_read():
+    """A node woken early reads a tick's neighbour values (the SITL sends them first) before the
+    telemetry and the clock; handled in the order read, a neighbour value or a target fix would go in
+    before or after the tick's SYSTEM_TIME (the fleet time it is stamped with) as the machine's
+    timing fell. The node handles a tick's messages link by link, each link's in its order."""
+    from types import SimpleNamespace
+
+    from mpf_outer.run import NodeShell
+
+    from .nodeloop import Loop, Wire
+
+    class _Link:
+        def __init__(self, role):
+            self.role, self.queue, self.tap, self.errors = role, [], None, 0
+            self.conn = SimpleNamespace(mav=SimpleNamespace(send=lambda m: None))
+
+        def read(self):
+            q, self.queue = self.queue, []
+            return iter(q)
+
+    links = {role: _Link(role) for role in ("vehicle", "target", "mesh")}
+    shell = NodeShell(Loop().node, links)
+    handled = []
+    shell._handle = lambda items, t: handled.extend((link.role, m.get_type()) for link, m in items)
+    shell._step = lambda *a: None
+    vehicle, target, neighbour, sitl_clock = Wire(1, 1), Wire(100, 1), Wire(2, 191), Wire(1, ls.LOCKSTEP_COMPID)
+    links["mesh"].queue += neighbour([M.MAVLink_debug_vect_message(b"gamma", 0, 1.0, 0.5, 0.0)])
+    assert shell.service_lockstep() is False                    # an early wake: no clock yet
+    links["target"].queue += target([M.MAVLink_global_position_int_message(0, 411850000, -87050000, 0, 0, 0, 0, 0,
+                                                                              9000)])
+    links["vehicle"].queue += vehicle([M.MAVLink_system_time_message(1_700_000_000_000_000, 25)])
+    links["vehicle"].queue += sitl_clock([ls.clock_message(1, 0.025)])
+    assert shell.service_lockstep() is True
+    assert handled == [("vehicle", "SYSTEM_TIME"), ("target", "GLOBAL_POSITION_INT"), ("mesh", "DEBUG_VECT")]
