@@ -390,7 +390,7 @@ def cmd_sitl(args) -> int:
             raise MpfError(f"--only: no such vehicle or target in the fleet file: {sorted(only - {e.sysid for e in eps})}")
         eps = [ep for ep in eps if ep.sysid in only]
     events = EventSchedule([parse_event(e) for e in args.event], {ep.sysid: ep.entity for ep in eps})
-    server = _sitl_server(args, eps)
+    server = _sitl_server(args, eps, scn)
     try:
         if args.log_dir:
             os.makedirs(args.log_dir, exist_ok=True)
@@ -471,15 +471,19 @@ def _target_on_n2k(scn, eps, server):
     return n2k
 
 
-def _sitl_server(args, eps):
-    """The SITL's loop: in lockstep with the nodes (with the hub, faults, holds), or on the wall clock."""
+def _sitl_server(args, eps, scn):
+    """The SITL's loop: in lockstep with the nodes (with the hub, the scenario's links and the run's
+    faults, holds), or on the wall clock."""
     if not args.lockstep:
         from sitl.server import SitlServer
         return SitlServer(eps, speedup=args.speedup)
     from sitl.lockstep import LockstepHub, LockstepServer
+
+    from .loopback import scenario_links
     hub = LockstepHub(args.hub_port, args.bind) if args.hub_port is not None else None
     return LockstepServer(eps, dt_s=args.tick, speedup=args.speedup, wait_s=args.wait, hub=hub,
-                          faults=_read_faults(args.faults) if args.faults else None, expect=args.expect_node,
+                          faults=_read_faults(args.faults) if args.faults else None,
+                          base_faults=scenario_links(scn), expect=args.expect_node,
                           stops=args.stop_node, clock_path=os.path.join(args.log_dir, "clock") if args.log_dir else None,
                           say=lambda s: print(s, flush=True))
 

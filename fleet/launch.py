@@ -325,7 +325,8 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
 
     ``lockstep`` (the default): the SITL owns simulation time and steps in lockstep with the nodes
     (``sitl/lockstep.py``), ``speedup`` is a ceiling (None: as fast as the machine allows), and the nodes'
-    mesh and the links' faults are simulated inside the SITL on its clock. Otherwise everything runs on the
+    mesh and the links' faults (over the scenario's own message loss and delays,
+    ``fleet.loopback.scenario_links``) are simulated inside the SITL on its clock. Otherwise everything runs on the
     wall clock at ``speedup``, with a hub process and UDP fault relays, and a run that falls behind is
     reported unhealthy (``fleet.health``).
 
@@ -337,6 +338,12 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
 
     if not lockstep and speedup is None:
         raise MpfError("--speedup max needs lockstep: a wall-clock run must be given its speed-up")
+    if not lockstep and progress:
+        from .loopback import scenario_links
+        if scenario_links(scn):
+            print("wall clock: the scenario's own message loss and delays ([communication], [target_fixes] "
+                  "delay_s and jitter_s) are not simulated in this run, only the faults given; a lockstep run "
+                  "(the default) simulates both", flush=True)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("clock", "sitl.json", *[f"node{v.id}.json" for v in scn.vehicles]):

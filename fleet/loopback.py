@@ -25,6 +25,7 @@ import numpy as np
 
 from mpf_outer.errors import ConfigError
 from sitl.environment import SumCurrent
+from sitl.network import Faults
 from sitl.params import Params
 from sitl.rover import RoverVehicle, StartPose
 from sitl.server import Endpoint
@@ -68,6 +69,31 @@ def sitl_endpoints(scn: Scenario, base_port: int = 0, bind: str = "127.0.0.1", o
     # loopback fleet the target link is the target's one path, so silencing it silences the target
     eps.append(Endpoint(tgt, tgt.sysid, 0 if base_port == 0 else base_port + len(scn.vehicles), bind, (), key))
     return eps
+
+
+def scenario_links(scn: Scenario) -> dict:
+    """The scenario's own link model on the loopback fleet's links, as ``fleet.sim`` applies it to
+    its messages: ``{kind: (up Faults or None, down Faults or None)}`` for
+    :func:`sitl.network.link_directions` (the lockstep SITL and ``fleet.memfleet``).
+
+    * ``[communication]`` loss, delay_s, jitter_s on the mesh toward each node: the hub forwards a
+      node's path variable to each neighbour, and each receiving node's link draws its own, as each
+      directed edge of the simulation does (the vehicles' positions forwarded for the separation
+      guard go the same way);
+    * ``[target_fixes]`` delay_s, jitter_s on the target link toward each node. Its ``loss`` is the
+      target's own (:class:`~sitl.target_link.TargetBroadcaster`'s dropout, one fix lost to all),
+      not the link's, which would also lose the target's clock and heartbeats.
+
+    Empty for a scenario without them (the paper's, most built-ins): a run is then exactly as before.
+    A wall-clock loopback run (``--wall-clock``) does not simulate these; the launcher says so."""
+    out = {}
+    c = scn.communication.link
+    if c.loss or c.delay_s or c.jitter_s:
+        out["mesh"] = (None, Faults(loss=c.loss, delay_s=c.delay_s, jitter_s=c.jitter_s, seed=scn.seed * 1000 + 7))
+    f = scn.fixes
+    if f.delay_s or f.jitter_s:
+        out["target"] = (None, Faults(delay_s=f.delay_s, jitter_s=f.jitter_s, seed=scn.seed * 1000 + 8))
+    return out
 
 
 class Hub(Pumped):

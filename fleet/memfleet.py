@@ -27,7 +27,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -36,9 +36,9 @@ from mpf_outer import law
 from mpf_outer.errors import MpfError
 from mpf_outer.geometry import rotation
 from sitl.events import EventSchedule, parse_event
-from sitl.network import FaultDirection, Faults
+from sitl.network import link_directions
 
-from .loopback import sitl_endpoints
+from .loopback import scenario_links, sitl_endpoints
 from .nodes import node_for
 from .scenario import Scenario
 
@@ -74,10 +74,6 @@ class _Codec:
         return [self.dec.decode(bytearray(m.pack(self.enc))) for m in msgs]
 
 
-def _faults_for(faults: dict, kind: str, vid: int) -> Faults | None:
-    return faults.get(f"{kind}:{vid}", faults.get(kind))
-
-
 class MemFleet:
     def __init__(self, scn: Scenario, faults: dict | None = None, events=(), node_restarts=(), dt_s: float = 0.025):
         faults = dict(faults or {})
@@ -101,13 +97,9 @@ class MemFleet:
         self.codec_vehicle = [_Codec(vid, 1) for vid in ids]
         self.codec_node = [_Codec(vid, 191) for vid in ids]
         self.codec_target = _Codec(self.target.sysid, 1)
-        # up: node -> autopilot / hub; down: autopilot / target / hub -> node (seeds as the relays')
-        self.links = {}
-        for vid in ids:
-            for kind in KINDS:
-                f = _faults_for(faults, kind, vid)
-                if f is not None:
-                    self.links[(kind, vid)] = (FaultDirection(f), FaultDirection(replace(f, seed=f.seed + 1000 + vid)))
+        # up: node -> autopilot / hub; down: autopilot / target / hub -> node (seeds as the relays'),
+        # over the scenario's own link model as the lockstep SITL lays it
+        self.links = link_directions(faults, ids, scenario_links(scn))
         self._queue: list = []
         self._seq = itertools.count()
         self.t = 0.0

@@ -49,12 +49,12 @@ import selectors
 import socket
 import struct
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from mpf_outer import lockstep as ls
 from mpf_outer.errors import ConfigError
 
-from .network import FaultDirection, Faults
+from .network import Faults, link_directions
 from .server import Endpoint, signing_timestamp, waiting_datagrams
 
 NODE_COMPID = 191           # MAV_COMP_ID_ONBOARD_COMPUTER: the nodes' acks come from it
@@ -138,14 +138,15 @@ class LockstepServer:
     """Endpoints (vehicles, target) and optionally the hub, stepped in lockstep with their nodes.
 
     ``faults``: ``{"vehicle": Faults, "target:2": Faults, "mesh": Faults, ...}`` in simulation seconds;
+    ``base_faults``: the scenario's own link model beneath them (``fleet.loopback.scenario_links``);
     ``expect``: ``[(vehicle sysid, t_s)]``: at ``t_s`` the run holds until a node of that vehicle is
     there again (a node restarted by the launcher: its start-up costs wall time, not simulation time).
     """
 
     def __init__(self, endpoints: list[Endpoint], *, dt_s: float = DEFAULT_DT_S, speedup: float | None = None,
                  wait_s: float = DEFAULT_WAIT_S, hub: LockstepHub | None = None, faults: dict | None = None,
-                 expect=(), stops=(), join_timeout_s: float = JOIN_TIMEOUT_S, clock_path: str | None = None,
-                 say=print):
+                 base_faults: dict | None = None, expect=(), stops=(), join_timeout_s: float = JOIN_TIMEOUT_S,
+                 clock_path: str | None = None, say=print):
         if not (math.isfinite(dt_s) and 0.001 <= dt_s <= 0.1):
             raise ConfigError(f"lockstep tick: 1 ms to 100 ms, got {dt_s!r} s")
         if speedup is not None and not speedup > 0:
@@ -160,7 +161,7 @@ class LockstepServer:
         for t, sysid in self.expect + self.stops:
             if sysid not in self.vehicles:
                 raise ConfigError(f"lockstep: expected node of vehicle {sysid}, which this SITL does not run")
-        self._links = self._fault_links(dict(faults or {}))
+        self._links = self._fault_links(dict(faults or {}), base_faults)
         self._queue: list = []
         self._seq = itertools.count()
         self._hub_held: list = []        # (data, from sysid): forwarded at the next tick
@@ -172,9 +173,10 @@ class LockstepServer:
         self._clock_fd = None
 
     # -- set-up -------------------------------------------------------------------
-    def _fault_links(self, faults: dict) -> dict:
-        """(kind, sysid) -> (up, down) directions, seeded as the relays and ``fleet.memfleet`` seed them;
-        a fault on one vehicle's link (``"mesh:2"``) outranks one on every vehicle's (``"mesh"``)."""
+    def _fault_links(self, faults: dict, base: dict | None) -> dict:
+        """(kind, sysid) -> (up, down) directions (:func:`sitl.network.link_directions`), seeded as the
+        relays and ``fleet.memfleet`` seed them; a fault on one vehicle's link (``"mesh:2"``) outranks
+        one on every vehicle's (``"mesh"``), and ``base`` (the scenario's own links) lies under both."""
         for key, f in faults.items():
             kind, _, which = key.partition(":")
             if kind not in ("vehicle", "target", "mesh") or not isinstance(f, Faults) \
@@ -183,13 +185,7 @@ class LockstepServer:
                                   f"vehicle of this SITL) and its Faults")
             if kind == "mesh" and self.hub is None:
                 raise ConfigError(f"faults: {key!r}: no hub in this SITL to carry the mesh")
-        links = {}
-        for kind in ("vehicle", "target", "mesh"):
-            for vid in self.vehicles:
-                f = faults.get(f"{kind}:{vid}", faults.get(kind))
-                if f is not None:
-                    links[(kind, vid)] = (FaultDirection(f), FaultDirection(replace(f, seed=f.seed + 1000 + vid)))
-        return links
+        return link_directions(faults, self.vehicles, base)
 
     def open(self) -> None:
         for ep in self.endpoints:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from mpf_outer.errors import ConfigError
 
@@ -88,6 +88,63 @@ class FaultDirection:
             st.duplicated += 1
             out.append(t + 0.001)
         return out
+
+
+class FaultChain:
+    """One direction of a link through several :class:`FaultDirection` s in turn (the faults a run
+    is given over the scenario's own link model): each copy the first lets through goes into the
+    next at the time it would arrive. With one layer it is that layer, draw for draw."""
+
+    def __init__(self, layers: list):
+        self.layers = list(layers)
+
+    def schedule(self, now_rel: float, now: float) -> list[float]:
+        times = [now]
+        for layer in self.layers:
+            times = [t2 for t1 in times for t2 in layer.schedule(now_rel + (t1 - now), t1)]
+        return times
+
+    @property
+    def stats(self) -> DirectionStats:
+        """The layers' counts together: what came in, and what any of them did to it."""
+        if len(self.layers) == 1:
+            return self.layers[0].stats
+        out = DirectionStats(received=self.layers[0].stats.received if self.layers else 0)
+        for layer in self.layers:
+            for name in ("dropped", "blacked_out", "duplicated", "reordered", "sent"):
+                setattr(out, name, getattr(out, name) + getattr(layer.stats, name))
+        return out
+
+
+LINK_KINDS = ("vehicle", "target", "mesh")
+
+
+def link_directions(faults: dict, vehicles, base: dict | None = None) -> dict:
+    """``(kind, vehicle id) -> (up, down)`` :class:`FaultChain` s, for every link with a fault, as the
+    lockstep SITL and the in-process fleet draw them (up: node -> autopilot or hub; down: autopilot,
+    target or hub -> node).
+
+    ``faults``: a run's faults, ``{"vehicle": Faults, "mesh:2": Faults, ...}`` (a kind alone: every
+    vehicle's link of that kind; a vehicle's own outranks it), on both directions, the down one
+    seeded ``seed + 1000 + id``. ``base``: the scenario's own link model under them, ``{kind: (up
+    Faults or None, down Faults or None)}`` (``fleet.loopback.scenario_links``), seeded ``seed + id``
+    per vehicle, so that each vehicle's link draws its own."""
+    out = {}
+    for kind in LINK_KINDS:
+        for vid in vehicles:
+            up, down = [], []
+            f = faults.get(f"{kind}:{vid}", faults.get(kind))
+            if f is not None:
+                up.append(FaultDirection(f))
+                down.append(FaultDirection(replace(f, seed=f.seed + 1000 + vid)))
+            b_up, b_down = (base or {}).get(kind, (None, None))
+            if b_up is not None:
+                up.append(FaultDirection(replace(b_up, seed=b_up.seed + vid)))
+            if b_down is not None:
+                down.append(FaultDirection(replace(b_down, seed=b_down.seed + vid)))
+            if up or down:
+                out[(kind, vid)] = (FaultChain(up), FaultChain(down))
+    return out
 
 
 def faults_from_dict(d: dict, where: str = "faults") -> Faults:

@@ -39,9 +39,13 @@ def test_the_whole_matrix_in_process():
     # the faults happened...
     for p in (0.1, 0.3, 0.5):
         for name, kind in (("target", "target"), ("neighbour", "mesh"), ("autopilot link", "vehicle")):
-            for key, st in by[f"{name} loss {int(p * 100)} %"]["links"].items():
-                assert key.startswith(kind) and abs(st["down"]["dropped"] / st["down"]["received"] - p) < 0.05
-    assert all(st["down"]["blacked_out"] > 60 for st in by["target silent 30 s"]["links"].values())
+            links = by[f"{name} loss {int(p * 100)} %"]["links"]
+            assert sum(key.startswith(kind) for key in links) == 3
+            for key, st in links.items():       # (the others: paper-dob3's own 0.1 s delays, which lose nothing)
+                lost = st["down"]["dropped"] / st["down"]["received"]
+                assert abs(lost - p) < 0.05 if key.startswith(kind) else lost == 0.0, (key, st)
+    silent = by["target silent 30 s"]["links"]
+    assert all(st["down"]["blacked_out"] > 60 for key, st in silent.items() if key.startswith("target"))
     # ...and the node did what the README says it does
     assert said("target silent 30 s", 1, "target silent: hold") and said("target silent 30 s", 1, "target back")
     assert said("neighbour 2 silent 60 s", 1, "neighbour 2 silent") and said("neighbour 2 silent 60 s", 1,

@@ -126,3 +126,58 @@ def test_a_blackout_silences_then_the_link_comes_back_both_ways(pair_factory):
 def test_bad_faults_are_refused(kw, match):
     with pytest.raises(ConfigError, match=match):
         Faults(**kw)
+
+
+# -- the scenario's own links, under a run's faults (sitl.network.link_directions) ------------------
+
+def test_a_chain_of_one_layer_draws_as_that_layer_and_layers_compose():
+    from sitl.network import FaultChain, FaultDirection
+
+    f = Faults(loss=0.3, delay_s=0.1, jitter_s=0.05, duplicate=0.1, seed=5)
+    one, chain = FaultDirection(f), FaultChain([FaultDirection(f)])
+    assert all(one.schedule(k * 0.1, k * 0.1) == chain.schedule(k * 0.1, k * 0.1) for k in range(500))
+    two = FaultChain([FaultDirection(Faults(delay_s=0.2, seed=1)),
+                      FaultDirection(Faults(delay_s=0.1, blackouts=((10.0, 20.0),), seed=2))])
+    assert two.schedule(1.0, 1.0) == [pytest.approx(1.3)]       # the delays add
+    assert two.schedule(9.85, 9.85) == []                       # into the second at 10.05 s: its blackout
+    lossy = FaultChain([FaultDirection(Faults(loss=0.5, seed=3)), FaultDirection(Faults(loss=0.5, seed=4))])
+    kept = sum(bool(lossy.schedule(float(t), float(t))) for t in range(4000))
+    assert 0.2 < kept / 4000 < 0.3                              # 1 - (1 - 0.5)(1 - 0.5) lost
+    assert lossy.stats.received == 4000 and lossy.stats.dropped == 4000 - kept
+    assert FaultChain([]).schedule(3.0, 3.0) == [3.0]
+
+
+def test_the_scenarios_own_links_lie_under_a_runs_faults_each_vehicle_drawing_its_own():
+    from fleet.loopback import scenario_links
+    from fleet.scenario import load_scenario
+    from sitl.network import link_directions
+
+    # section 4.1's 0.1 s on the paper's messages (paper-exp1, and every built-in that extends it)
+    exp1 = scenario_links(load_scenario("paper-exp1"))
+    assert {k: (up, (down.loss, down.delay_s, down.jitter_s)) for k, (up, down) in exp1.items()} == \
+        {"mesh": (None, (0.0, 0.1, 0.0)), "target": (None, (0.0, 0.1, 0.0))}
+    ring = scenario_links(load_scenario("ring5-strong-current"))
+    assert ring["mesh"][1].loss == 0.1 and ring["target"][1].loss == 0.0   # (a fix's loss: the target's own)
+    quiet = load_scenario("paper-exp1").with_overrides(patch={"communication": {"delay_s": 0.0},
+                                                              "target_fixes": {"delay_s": 0.0}})
+    assert scenario_links(quiet) == {}                          # nothing to lay: a run exactly as before
+    links = link_directions({"mesh:2": Faults(blackouts=((0.0, 5.0),))}, [1, 2, 3], {"mesh": ring["mesh"]})
+    assert set(links) == {("mesh", 1), ("mesh", 2), ("mesh", 3)}
+    assert [len(c.layers) for c in links[("mesh", 2)]] == [1, 2] and [len(c.layers) for c in links[("mesh", 1)]] == [0, 1]
+    d1, d3 = links[("mesh", 1)][1], links[("mesh", 3)][1]
+    assert [bool(d1.schedule(float(t), float(t))) for t in range(300)] != \
+        [bool(d3.schedule(float(t), float(t))) for t in range(300)]
+
+
+def test_the_in_process_mavlink_fleet_loses_the_scenarios_messages_as_the_simulation_does():
+    """ring5-strong-current's 10 % message loss: on each node's mesh link toward it (the hub's
+    forward to each neighbour), as the simulation loses each directed edge's; it used to be run
+    without it over MAVLink."""
+    from fleet.memfleet import MemFleet
+    from fleet.scenario import load_scenario
+
+    run = MemFleet(load_scenario("ring5-strong-current")).run(120.0)
+    for vid in range(1, 6):
+        down = run.links[f"mesh:{vid}"]["down"]
+        assert down["received"] > 200 and 0.05 < down["dropped"] / down["received"] < 0.15, (vid, down)
+        assert run.links[f"mesh:{vid}"]["up"]["dropped"] == 0
