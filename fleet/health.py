@@ -19,7 +19,8 @@ anything, makes its numbers untrustworthy:
   is the one asked times the share of the worst node's control steps that
   were on time (the share of the control grid the run really served at that
   speed). More than :data:`LATE_LIMIT` of a node's steps, or of the SITL's
-  simulated time, late is a problem that says what to do.
+  simulated time, late is a problem that says what to do; so is a sped-up run in
+  which no node took a step at all (sustained 0x: too starved to engage).
 """
 
 from __future__ import annotations
@@ -89,10 +90,19 @@ def clock_health(out_dir, record: dict) -> tuple[dict, list[str]]:
     # the control grid the nodes really served at the speed asked (the SITL's late share says where
     # the machine fell short, not how fast it could go): the SITL's own only when no node reported
     stepped = any(r["control_steps"] for r in nodes.values())      # (a run too starved to engage has none)
-    sustained = asked * (1.0 - (worst if stepped else sitl_late))
+    # a sped-up run whose nodes never took a step served none of the control grid: starting and
+    # engaging costs a node seconds of wall time, which at 200x is more than a whole short mission
+    none_stepped = bool(record.get("vehicles")) and not stepped and asked > 1.0
+    sustained = 0.0 if none_stepped else asked * (1.0 - (worst if stepped else sitl_late))
     figures.update(speedup_asked=asked, speedup_sustained=round(sustained, 2),
                    worst_node=worst_vid, worst_late_fraction=round(worst, 4), sitl_late_fraction=round(sitl_late, 4))
-    if worst > LATE_LIMIT or sitl_late > LATE_LIMIT:
+    if none_stepped:
+        wall = record.get("wall_s")
+        lasted = f" in the {wall:.1f} s of wall time the mission lasted" if wall else ""
+        problems.append(f"fell behind: sustained 0.0x of the {asked:g}x asked; no node took a control step{lasted} "
+                        f"(a node takes seconds of wall time to start and engage): rerun with a much lower "
+                        f"--speedup or use lockstep (without --wall-clock)")
+    elif worst > LATE_LIMIT or sitl_late > LATE_LIMIT:
         suggest = math.floor(0.8 * sustained)
         advice = f"rerun with --speedup {suggest}" if suggest >= 1 else "rerun with a much lower --speedup"
         parts = []

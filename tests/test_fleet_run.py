@@ -255,3 +255,25 @@ def test_a_launcher_killed_outright_takes_every_process_with_it(tmp_path):
     finally:
         for pid, _ in _ours(str(tmp_path)):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_a_sped_up_wall_clock_run_whose_nodes_never_stepped_fell_behind(tmp_path):
+    """At 200x a 240 s mission lasts 1.2 s of wall time; on a loaded machine the nodes may not even
+    have engaged by then. That is the machine, not the controller: said as falling behind (it was
+    only 'never engaged', with a SITL that kept up), with the speed-up sustained, 0."""
+    from fleet.health import clock_health
+
+    (tmp_path / "sitl.json").write_text(json.dumps({"clock": "wall", "speedup": 200.0, "t_sim_s": 240.0,
+                                                    "late_s": 0.0}))
+    for vid in (1, 2):
+        (tmp_path / f"node{vid}.json").write_text(json.dumps({"vehicle": vid, "runs": [
+            {"clock": "wall", "control_steps": 0, "late_steps": 0, "wall_s": 1.1}]}))
+    figures, problems = clock_health(tmp_path, {"speedup": 200.0, "vehicles": [1, 2], "wall_s": 1.3})
+    assert figures["speedup_sustained"] == 0.0
+    assert problems == ["fell behind: sustained 0.0x of the 200x asked; no node took a control step in the 1.3 s "
+                        "of wall time the mission lasted (a node takes seconds of wall time to start and engage): "
+                        "rerun with a much lower --speedup or use lockstep (without --wall-clock)"]
+    (tmp_path / "sitl.json").write_text(json.dumps({"clock": "wall", "speedup": 1.0, "t_sim_s": 240.0,
+                                                    "late_s": 0.0}))
+    _, at_1x = clock_health(tmp_path, {"speedup": 1.0, "vehicles": [1, 2], "wall_s": 240.0})
+    assert at_1x == []                      # at 1x, a node that never engaged is its own problem, not the clock's
