@@ -27,9 +27,12 @@ out="$here/bench/results/e2e-repeat$suffix.txt"
 work="$(mktemp -d /tmp/mpf-e2e-XXXXXX)"
 hog_pid=""
 test_pid=""
-cleanup() {      # the hog, a pytest still running (it stops what its tests started), the clone
-    for pid in $hog_pid $test_pid; do kill "$pid" 2>/dev/null || true; done
-    [ -n "$test_pid" ] && wait "$test_pid" 2>/dev/null
+cleanup() {      # the hog, a pytest still running and whatever its tests had started, the clone
+    [ -n "$hog_pid" ] && kill "$hog_pid" 2>/dev/null
+    if [ -n "$test_pid" ]; then        # pytest leads its own process group (setsid): a TERM stops it
+        kill -TERM -- "-$test_pid" 2>/dev/null    # before its fixtures' teardown, so the group goes too
+        wait "$test_pid" 2>/dev/null
+    fi
     rm -rf "$work"
 }
 trap cleanup EXIT
@@ -54,7 +57,7 @@ fi
 passed=0
 for i in $(seq 1 "$runs"); do
     t0=$(date +%s)
-    python3 -m pytest -q -rs --durations=25 -p no:cacheprovider "${files[@]}" > "$work/run.log" 2>&1 &
+    setsid python3 -m pytest -q -rs --durations=25 -p no:cacheprovider "${files[@]}" > "$work/run.log" 2>&1 &
     test_pid=$!
     if wait "$test_pid"; then          # (waited on in the background, so a TERM stops the loop at once)
         verdict=pass; passed=$((passed + 1))
