@@ -22,14 +22,6 @@ preferred while it comes; its ATTITUDE and SYSTEM_TIME) and its NMEA 2000 fixes
   finite, out of range or flagged invalid is left out and counted
   (``target_fields_ignored``); the fix's position is still used. NMEA 2000 fixes are stamped
   on arrival (the bus carries no clock the node can place).
-
-With ``defer``, a fix waits in the feed until :meth:`TargetFeed.flush` (which the node calls
-just before it reads the estimate) instead of going into the estimator on arrival. An update
-costs about 0.2 ms (the IMM's three filters); a hundred nodes in one process
-(``mpf-outer run --vehicle all``) hear the target's 1 Hz fix within the same millisecond, and
-updating on arrival would hold every node's next control step behind 100 of them (20 ms).
-Deferred, each node pays for its own fix in its own control step. The estimator sees the same
-updates and the same queries in the same order either way, so the estimates do not change.
 """
 
 from __future__ import annotations
@@ -56,9 +48,8 @@ class TargetFeed:
     FIELD_IGNORED = "target_fields_ignored"
 
     def __init__(self, estimator, origin: tuple, cog_min_speed_ms: float = 0.5, fields=TARGET_FIELDS,
-                 count=lambda name: None, defer: bool = False):
+                 count=lambda name: None):
         self.estimator, self.origin, self.cog_min_speed_ms = estimator, origin, cog_min_speed_ms
-        self._held = [] if defer else None  # (t, pos, heading, extra) of the fixes not yet in the estimator
         self.fields, self.count = tuple(fields), count
         self.clock = StampMapper()          # the target's boot time -> our clock (least delay)
         self.unix_minus_boot_s = None       # the target's own clock: its SYSTEM_TIME's Unix time - boot time
@@ -148,22 +139,8 @@ class TargetFeed:
         sog_cog = None if fix.sog_ms is None or fix.cog_rad is None else (fix.sog_ms, fix.cog_rad)
         return self._update(t, (n, e), heading, self._extra(sog_cog=sog_cog, yaw_rate=fix.yaw_rate_rads))
 
-    def _update(self, t_fix: float, pos_ned_m, heading, extra: dict) -> str | None:
-        if self._held is not None:
-            self._held.append((t_fix, pos_ned_m, heading, extra))
-            return None                         # counted when it goes in (flush)
-        return self._into_estimator(t_fix, pos_ned_m, heading, extra)
-
-    def _into_estimator(self, t_fix: float, pos_ned_m, heading, extra: dict) -> str:
+    def _update(self, t_fix: float, pos_ned_m, heading, extra: dict) -> str:
         return self.FIX if self.estimator.update(t_fix, pos_ned_m, heading, **extra) else self.REJECTED
-
-    def flush(self) -> None:
-        """The fixes held back (``defer``) into the estimator in the order they came, each counted
-        (``target_fixes`` or ``target_rejected``) as it would have been on arrival."""
-        if self._held:
-            held, self._held = self._held, []
-            for fix in held:
-                self.count(self._into_estimator(*fix))
 
 
 class NeighbourFeed:

@@ -203,6 +203,12 @@ class NodeStats:
         if name is not None:
             setattr(self, name, getattr(self, name) + 1)
 
+    def stepped(self, late: int, engaged_s: float) -> None:
+        """One more control step (late or not: :meth:`~.nodeparts.ControlGrid.take`), ``engaged_s`` more engaged."""
+        self.control_steps += 1
+        self.late_steps += late
+        self.engaged_s += engaged_s
+
 
 @dataclass
 class NodeCore:
@@ -224,7 +230,7 @@ class NodeCore:
                                           c.pre_stream_s, c.quiet_streams, emit=self._out.append, say=self._tell)
         self.nav = OwnNavigation(c.origin, c.telemetry_timeout_s, c.latency_compensation, c.nav_delay_s)
         self.target_feed = TargetFeed(self.estimator, c.origin, c.cog_min_speed_ms, c.target_fields,
-                                      count=self.stats.count, defer=True)
+                                      count=self.stats.count)
         self.neighbour_feed = NeighbourFeed(self.controller)
         self.target = TargetWatch(c.target_max_speed_ms, c.target_lost_action)
         self.separation = SeparationGuard(c.vehicle_sysid, c.min_separation_m, c.slow_distance_m,
@@ -342,17 +348,9 @@ class NodeCore:
         self.autopilot.restarted()
         self.waiting.start()
 
-    def target_estimate(self, t: float):
-        """The target estimate at ``t``, with every fix heard so far in it (the feed holds a fix
-        back until the node needs the estimate: see :mod:`.feeds`)."""
-        self.target_feed.flush()
-        return self.estimator.estimate(t)
-
     # -- time -------------------------------------------------------------------
     def poll(self, t: float) -> None:
         """Everything due at time ``t``: heartbeat, engage steps, setpoints, neighbour message."""
-        if self.state != "engaged":
-            self.target_feed.flush()        # (engaged, the control step takes them in)
         if self._heartbeat.due(t):
             self._out.append(ma.onboard_heartbeat())
         if self.state in ("wait_heartbeat", "unsupported"):
@@ -381,7 +379,7 @@ class NodeCore:
             ("neighbours", not c.neighbours or heard),
             ("position", fresh), ("EKF origin", self.autopilot.has_origin),
             ("SYSTEM_TIME", not c.neighbours or self.fleet_offset_s is not None),
-            ("target", self.target.valid(self.target_estimate(t))[0] is not None)) if not ok]
+            ("target", self.target.valid(self.estimator.estimate(t))[0] is not None)) if not ok]
         self.autopilot.ask_origin(t)
         if not missing:
             self._set_state("wait_guided", "position, EKF origin, time and target valid")
@@ -420,15 +418,13 @@ class NodeCore:
         """The control step, when the :class:`~.nodeparts.ControlGrid` says one is due."""
         step = self.grid.take(t, self.nav.pose_new)
         if step is not None:
-            self.stats.control_steps += 1
-            self.stats.late_steps += step[0]
-            self.stats.engaged_s += step[1]
+            self.stats.stepped(*step)
             self.nav.pose_new = False
             self._control(t)
 
     # -- the step -----------------------------------------------------------------
     def _target_input(self, t: float):
-        est, kind, said, just_lost = self.target.judge(self.target_estimate(t))
+        est, kind, said, just_lost = self.target.judge(self.estimator.estimate(t))
         self.stats.target_implausible += kind == TargetWatch.IMPLAUSIBLE
         self._tell(said)
         if just_lost and self.config.target_lost_action == "loiter":

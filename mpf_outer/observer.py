@@ -41,8 +41,11 @@ from scipy.linalg import expm
 from .geometry import rot2, so3_exp, wrap_pi
 
 
+CLOSED_FORM_MIN = 1e-3    # slowest pole x dt below this: the 6 x 6 matrix exponential (SecondOrderAxis._matrices)
+
+
 class SecondOrderAxis:
-    """Exact discretisation of one axis, x = [y_hat, d_hat], cached per dt.
+    """Exact discretisation of one axis, x = [y_hat, d_hat].
 
     The measurement y is taken as moving linearly between the two samples
     that bound the step (first-order hold) and the known rate f as held, so a
@@ -50,9 +53,11 @@ class SecondOrderAxis:
     bias at all: with u(tau) = u0 + (u1 - u0) tau/dt,
     x(dt) = Phi x0 + Gamma u0 + Lambda (u1 - u0)/dt, where Phi, Gamma, Lambda
     are blocks of expm([[A, I, 0], [0, 0, I], [0, 0, 0]] dt).
-    """
 
-    CACHE_SIZE = 64     # distinct step lengths kept (a node's poses come at a few: whole milliseconds apart)
+    Those blocks in closed form (:meth:`_matrices`, tested against ``scipy.linalg.expm``): a
+    node's step lengths are all different (its law runs at each pose's predicted act time), and
+    a 6 x 6 matrix exponential per axis per step was a third of a hundred nodes' CPU.
+    """
 
     def __init__(self, k1: float, k2: float):
         if not (k1 > 0.0 and k2 > 0.0):
@@ -60,25 +65,52 @@ class SecondOrderAxis:
         self.k1, self.k2 = float(k1), float(k2)
         self._dt = None
         self._m = None
-        self._cache: dict = {}   # dt in whole nanoseconds -> the matrices of the first dt seen there
 
     def _matrices(self, dt: float):
-        # t - t_prev jitters in the last bits, and a node's poses (stamped in whole milliseconds, on a
-        # wall-clock loop) alternate between a few step lengths: keep each one's matrices (a 6 x 6
-        # matrix exponential is most of the observer's cost), recomputing only for a really new dt.
-        key = round(dt * 1e9)
-        m = self._cache.get(key)
-        if m is None:
-            M = np.zeros((6, 6))
-            M[:2, :2] = [[-self.k1, 1.0], [-self.k2, 0.0]]
-            M[:2, 2:4] = np.eye(2)
-            M[2:4, 4:6] = np.eye(2)
-            E = expm(M * dt)
-            phi, gam, lam = E[:2, :2], E[:2, 2:4], E[:2, 4:6] / dt
-            m = tuple(float(v) for v in (*phi.ravel(), *gam.ravel(), *lam.ravel()))
-            if len(self._cache) >= self.CACHE_SIZE:
-                self._cache.clear()
-            self._cache[key] = m
+        """(Phi, Gamma, Lambda) over ``dt``, row by row, for A = [[-k1, 1], [-k2, 0]]:
+
+        Phi = e^(s dt) (C I + S (A - s I)) with s = -k1 / 2, q^2 = k1^2 / 4 - k2, C = cosh(q dt) and
+        S = sinh(q dt) / q (cos and sin for q^2 < 0, their series where q dt is small, so the
+        repeated root of the default gains is no special case); then, A being invertible (det k2),
+        Gamma = int_0^dt e^(A t) dt = A^-1 (Phi - I) and dt Lambda = int_0^dt e^(A t) (dt - t) dt
+        = A^-1 (Gamma - dt I) (integrate A e^(A t) (dt - t) by parts). Each block agrees with the
+        matrix exponential's to 1e-9 of its size; a step much shorter than the slowest pole's time
+        constant (the two divisions by k2 would lose more) takes the matrix exponential."""
+        k1, k2 = self.k1, self.k2
+        if k2 / max(k1, math.sqrt(k2)) * dt < CLOSED_FORM_MIN:     # (about the slowest pole's rate x dt)
+            return self._matrices_expm(dt)
+        s, q2 = -0.5 * k1, 0.25 * k1 * k1 - k2
+        x = q2 * dt * dt
+        if abs(x) < 1e-4:
+            c = 1.0 + x * (0.5 + x * (1.0 / 24.0 + x / 720.0))
+            sq = dt * (1.0 + x * (1.0 / 6.0 + x * (1.0 / 120.0 + x / 5040.0)))
+        elif x > 0.0:
+            q = math.sqrt(q2)
+            c, sq = math.cosh(q * dt), math.sinh(q * dt) / q
+        else:
+            w = math.sqrt(-q2)
+            c, sq = math.cos(w * dt), math.sin(w * dt) / w
+        e = math.exp(s * dt)
+        p00, p01, p10, p11 = e * (c + sq * s), e * sq, -e * k2 * sq, e * (c - sq * s)   # A - s I = [[s, 1], [-k2, -s]]
+        # A^-1 = [[0, -1], [k2, -k1]] / k2
+        g00, g01 = -p10 / k2, -(p11 - 1.0) / k2
+        g10, g11 = (k2 * (p00 - 1.0) - k1 * p10) / k2, (k2 * p01 - k1 * (p11 - 1.0)) / k2
+        h00, h01, h10, h11 = g00 - dt, g01, g10, g11 - dt
+        l00, l01 = -h10 / k2 / dt, -h11 / k2 / dt
+        l10, l11 = (k2 * h00 - k1 * h10) / k2 / dt, (k2 * h01 - k1 * h11) / k2 / dt
+        m = (p00, p01, p10, p11, g00, g01, g10, g11, l00, l01, l10, l11)
+        self._m, self._dt = m, dt
+        return m
+
+    def _matrices_expm(self, dt: float):
+        """The same blocks from the 6 x 6 matrix exponential: for a step so short against the observer's
+        slowest pole that the closed form's two divisions by k2 would lose digits (Gamma - dt I is O(dt^2))."""
+        M = np.zeros((6, 6))
+        M[:2, :2] = [[-self.k1, 1.0], [-self.k2, 0.0]]
+        M[:2, 2:4] = np.eye(2)
+        M[2:4, 4:6] = np.eye(2)
+        E = expm(M * dt)
+        m = tuple(float(v) for v in (*E[:2, :2].ravel(), *E[:2, 2:4].ravel(), *(E[:2, 4:6] / dt).ravel()))
         self._m, self._dt = m, dt
         return m
 

@@ -39,9 +39,9 @@ import signal
 import sys
 import time
 
+from . import datagrams, heap, lifeline, lockstep
 from .cliargs import floats as _floats
 from .cliargs import positive as _positive
-from . import datagrams, lifeline, lockstep
 from .errors import ConfigError, MpfError
 
 GLOBAL_POSITION_INT_ID = 33                  # MAVLINK_MSG_ID_GLOBAL_POSITION_INT: an own pose, a control step
@@ -73,7 +73,7 @@ def _csv_row(t: float, node) -> list:
     d_v = sp.d_v_hat_ned_ms or (nan,) * 2
     d_w = sp.d_w_hat_rads or (nan,)
     pos = node.pose.pos_ned_m if node.pose is not None else (nan, nan)
-    est = node.target_estimate(t)
+    est = node.estimator.estimate(t)
     tgt = (nan,) * 6 if est is None else (*est.pos_ned_m[:2], est.yaw_rad, *est.vel_ned_ms[:2], est.yaw_rate_rads)
     speed, rate = node.applied
     offset = node.fleet_offset_s
@@ -556,7 +556,6 @@ class NodeShell:
                 runs = json.loads(open(path).read()).get("runs", [])
             except (OSError, ValueError):
                 runs = []
-        self.node.target_feed.flush()           # a fix heard after the last step counts too
         st = self.node.stats
         runs.append({"clock": "lockstep" if lockstep_run else "wall", "t_end_s": round(t, 3),
                      "wall_s": None if wall_s is None else round(wall_s, 2),
@@ -694,6 +693,7 @@ class WallLoop:
         """Until ``stop`` is true (a list signal handlers append to, or any object whose truth says
         stop) or node time ``duration_s``; ``service(shell, t, t_wake)`` replaces ``shell.serve``."""
         serve = service or (lambda sh, t, t_wake: sh.serve(t, t_wake))
+        heap.settle()                        # the nodes are built: out of the collector's sight (mpf_outer.heap)
         due, urgent, read, select = self._due, self._urgent, self._read, self.sel.select
         safety = self.SAFETY_S * self.speedup
         while not stop:
@@ -749,6 +749,7 @@ def serve_lockstep(shells: list, duration_s: float | None, stop: list) -> float:
     when its SITL's clock comes, and acks it. Returns the node time it ended at."""
     owner = {fd: sh for sh in shells for fd in sh.fds}
     fds = list(owner)
+    heap.settle()                        # the nodes are built: out of the collector's sight (mpf_outer.heap)
     polled = len(fds) < sum(sh.n_links for sh in shells)
     last_hello = -math.inf
     last_clock = time.monotonic()

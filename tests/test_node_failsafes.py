@@ -199,16 +199,13 @@ def test_follow_target_is_preferred_and_an_unknown_heading_falls_back_to_the_cou
     # attitude valid: the quaternion's yaw
     node.handle(w([_follow_target(3000, lat + 20, lon, [0.2, 0.0, 0.0], caps=0b1011, yaw=1.5)])[0], 3.0)
     node.handle(w([_follow_target(4000, 0, 0, [0.0, 0.0, 0.0], caps=0b011)])[0], 4.0)   # lat = lon = 0: no fix
-    assert spy.calls == [] and node.stats.target_fixes == 0     # held until the node needs the estimate
-    node.target_estimate(4.0)
-    assert len(spy.calls) == 3 and node.stats.target_fixes == 3
+    assert len(spy.calls) == 3
     assert spy.calls[0][2] == pytest.approx(math.pi / 2)
     assert spy.calls[1][2] is None
     assert spy.calls[2][2] == pytest.approx(1.5)
     assert node.stats.target_rejected == 1 and node.stats.ignored == 1
     # once FOLLOW_TARGET has stopped for a while, GLOBAL_POSITION_INT is used (hdg 65535: unknown)
     node.handle(w([_gpi(20000, lat + 30, lon, vn=0, ve=-80)])[0], 20.0)
-    node.poll(20.0)                                                  # (not engaged: a poll takes them in)
     assert len(spy.calls) == 4 and spy.calls[3][2] == pytest.approx(-math.pi / 2)
 
 
@@ -233,23 +230,6 @@ class Script:
         self.t += dt
         self.node.poll(self.t)
         return Wire(1, 191)(self.node.pop_outgoing())
-
-
-def test_holding_the_target_fixes_until_the_control_step_changes_no_setpoint():
-    """The feed holds each fix until the node reads its estimate (so that a hundred nodes in one
-    process do not all update on the same millisecond): the same run with every fix put into the
-    estimator on arrival gives the same setpoints, to the bit, and the same counts."""
-    runs = []
-    for held in (True, False):
-        lp = Loop(auto_engage=True)
-        if not held:
-            lp.node.target_feed._held = None        # the feed as it was: into the estimator on arrival
-        lp.run(60.0)
-        sps = [(t, m.vx, m.yaw_rate) for t, m in lp.setpoints_since(0.0)]
-        lp.node.target_estimate(lp.t)               # (a fix heard after the last step is still held)
-        runs.append((sps, lp.node.stats.target_fixes, lp.node.stats.target_rejected))
-    assert len(runs[0][0]) > 300 and runs[0][1] > 50
-    assert runs[0] == runs[1]
 
 
 def test_set_message_interval_refused_or_unanswered_falls_back_to_request_data_stream():
@@ -443,7 +423,6 @@ def test_the_shell_reads_the_target_bus():
         assert published >= 3 and len(fixes) == published and all(f.heading_rad is not None for f in fixes)
         for f in fixes:
             lp.node.handle_n2k_fix(f, 10.0)
-        lp.node.target_estimate(10.0)
         assert lp.node.stats.target_fixes == 1            # one receive time: the later two are stale
     finally:
         link.close()

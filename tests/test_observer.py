@@ -26,22 +26,26 @@ def test_axis_step_is_the_exact_solution_for_a_linear_measurement():
     assert np.allclose(got, sol.y[:, -1], atol=1e-10)
 
 
-def test_axis_keeps_the_matrices_of_each_step_length_a_node_alternates_between(monkeypatch):
-    """A node on a wall-clock loop gets poses 95, 100, 105 ms apart (whole milliseconds): each step
-    length's exponential is computed once, and a step gives what a fresh axis gives for it."""
+@pytest.mark.parametrize("k1, k2", [(2.0, 1.0), (2.0, 1.0 + 1e-7), (3.0, 1.0), (1.0, 2.0), (0.5, 0.05),
+                                     (10.0, 0.01), (0.2, 5.0)])
+def test_the_closed_form_discretisation_is_the_matrix_exponentials(k1, k2, monkeypatch):
+    """Critically damped (the default gains), nearly so, overdamped, underdamped, a slow observer: over
+    step lengths from 1 ms to 5 s each block of the closed form is the 6 x 6 exponential's to 1e-9 of
+    its size, and at a node's steps (about 0.1 s, every one a different length) no exponential is
+    computed at all (it was a third of a hundred nodes' CPU)."""
     from mpf_outer import observer
 
+    ax = SecondOrderAxis(k1, k2)
+    for dt in np.geomspace(1e-3, 5.0, 60):
+        got, ref = np.array(ax._matrices(dt)), np.array(ax._matrices_expm(dt))
+        for b in (0, 4, 8):                                     # Phi, Gamma, Lambda
+            assert np.max(np.abs(got[b:b + 4] - ref[b:b + 4])) <= 1e-9 * np.max(np.abs(ref[b:b + 4])), (dt, b)
     calls = []
-    real = observer.expm
-    monkeypatch.setattr(observer, "expm", lambda a: calls.append(1) or real(a))
-    ax = SecondOrderAxis(2.0, 1.0)
+    monkeypatch.setattr(observer, "expm", lambda a: calls.append(1))
     x = (1.0, -0.3)
-    for k in range(60):
-        dt = (0.095, 0.1, 0.105)[k % 3] + 1e-15 * (k % 7)          # and the last bits of t - t_prev
-        want = SecondOrderAxis(2.0, 1.0).step(*x, 2.5, 2.6, 0.4, dt)
-        x = ax.step(*x, 2.5, 2.6, 0.4, dt)
-        assert x == pytest.approx(want, rel=1e-12)
-    assert len(calls) == 3 + 60                                 # three for the axis, one per fresh axis
+    for k in range(50):
+        x = SecondOrderAxis(2.0, 1.0).step(*x, 2.5, 2.6, 0.4, 0.1 + 0.003 * math.sin(k))
+    assert calls == [] and all(math.isfinite(v) for v in x)
 
 
 @pytest.mark.parametrize("dt", [0.01, 0.1, 1.0, 10.0])

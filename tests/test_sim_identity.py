@@ -4,7 +4,8 @@
 scenarios, every metric of :func:`fleet.metrics.compute_metrics` and a digest of every trace
 array (sum, sum of squares and samples every 250 control steps), plus the run's counters,
 recorded from the code *before* the speed-up (commit 694eeb8; paper-dob3-sea from e8c5f24,
-the same simulation code with the sea scenarios' nodes told their navigation latency). This test re-runs them and
+the same simulation code with the sea scenarios' nodes told their navigation latency; all of it
+regenerated once since, below). This test re-runs them and
 compares every number to 1e-9 relative, with an absolute floor of 1e-12 for numbers that are
 about zero (a sum of signed values can cancel to rounding level). Integers (counters, setpoint
 counts) must be equal.
@@ -18,11 +19,22 @@ which share their work while their fixes coincide, part as fixes are lost).
 
 No metric needed loosening. The controllers, observers, estimators and vehicle models give the
 same numbers bit for bit (the same floating-point operations in the same order; a cached matrix
-is the one computed for the same exact ``dt``). One recorded quantity differs in its last bits:
+was the one computed for the same exact ``dt``). One recorded quantity differs in its last bits:
 the MPF error against the *true* target (``trace.mpf_error_m`` and the ``mpf_error_*`` metrics),
 which the simulation now computes in the float form of (5) (``law.planar_mpf_error``) instead of
 2 x 2 numpy products, whose BLAS kernels fuse multiply-adds. It feeds nothing back, so the
 difference stays at rounding level: at most 2e-13 relative over these runs.
+
+The reference was regenerated once since, on purpose: the observer's discretisation went from a
+6 x 6 matrix exponential (cached per step length, which a node never repeats) to its closed form
+(``mpf_outer.observer.SecondOrderAxis``), whose matrices differ from the exponential's by at most
+5e-14 relative on these runs' steps. That rounding-level change moved the paper scenarios'
+metrics by at most 2e-10 relative (traces 2e-7), survey-zigzag's by 2e-12, ring5-strong-current's
+by 1e-7 (traces 2e-5) and paper-dob3-sea's by up to 7.5e-4 (a closest approach; its p95s 8e-6):
+in a sea whose waves keep the vehicles at their limits, a yaw-rate sample that rounds the other
+way takes a limit a step earlier, and single trace samples then differ outright (the sea's
+statistics are stable to 1e-3, its trajectories are not to the bit). paper-exp1, without an
+observer, did not move.
 
 Regenerate the reference only from code whose numbers are known good::
 
