@@ -28,6 +28,7 @@ STREAMS = ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.1, M.MAV_DATA_STREAM_POSITIO
            (M.MAVLINK_MSG_ID_ATTITUDE, 0.1, M.MAV_DATA_STREAM_EXTRA1),
            (M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0, M.MAV_DATA_STREAM_EXTRA3))
 ORIGIN_RETRY_S = 5.0            # no EKF origin yet: ask again this often
+STREAM_REFRESH_S = 5.0          # a stream asked for by REQUEST_DATA_STREAM (no ACK): asked again this often
 # ArduPilot's default streams the node never reads, stopped (interval -1) with ``quiet_streams``
 QUIET_STREAMS = (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  M.MAVLINK_MSG_ID_VFR_HUD)
@@ -54,6 +55,8 @@ class AutopilotSession:
         self.has_origin = False
         self.commands = CommandQueue(sysid, retry_s, attempts, emit=emit, say=say)
         self._streams_requested = False
+        self._fallbacks: dict = {}          # stream group -> interval, asked for by REQUEST_DATA_STREAM
+        self._fallback_sent = -math.inf
         self._origin_asked = 0.0
         self.turn_rate_max_dps = None       # the autopilot's own limit, once read
         self._limit_asked, self._limit_asks = -math.inf, 0
@@ -99,6 +102,12 @@ class AutopilotSession:
         """Ask for the streams the first time, then send what is due."""
         if not self._streams_requested:
             self._request_streams()
+        if self._fallbacks and self._fallback_sent == -math.inf:
+            self._fallback_sent = t                 # (the first went out as the command failed)
+        elif self._fallbacks and t - self._fallback_sent >= STREAM_REFRESH_S:
+            self._fallback_sent = t                 # REQUEST_DATA_STREAM has no ACK: one lost on a lossy
+            for stream, interval_s in self._fallbacks.items():      # link would leave the default rate for good
+                self.emit(ma.request_data_stream(self.sysid, stream, interval_s))
         self._ask_limit(t)
         self.commands.pump(t)
 
@@ -130,6 +139,7 @@ class AutopilotSession:
             def fallback(stream=stream, interval_s=interval_s, mid=mid):
                 self.say(Say(f"mpf: no SET_MESSAGE_INTERVAL for {mid}; REQUEST_DATA_STREAM", M.MAV_SEVERITY_NOTICE))
                 self.emit(ma.request_data_stream(self.sysid, stream, interval_s))
+                self._fallbacks[stream] = interval_s          # and again every STREAM_REFRESH_S (pump)
             self.commands.enqueue(M.MAV_CMD_SET_MESSAGE_INTERVAL, *ma.message_interval_params(mid, interval_s),
                                   on_fail=fallback)
         self.commands.enqueue(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
@@ -178,8 +188,10 @@ class AutopilotSession:
     def restarted(self) -> None:
         """It booted again: its default streams, no EKF origin yet, disarmed in its start-up mode."""
         self._streams_requested = False
+        self._fallbacks.clear()
+        self._fallback_sent = -math.inf
         self.has_origin = False
         self.may_engage = self.auto_engage
 
 
-__all__ = ["AutopilotSession", "STREAMS", "ORIGIN_RETRY_S", "QUIET_STREAMS"]
+__all__ = ["AutopilotSession", "STREAMS", "ORIGIN_RETRY_S", "QUIET_STREAMS", "STREAM_REFRESH_S"]

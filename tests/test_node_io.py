@@ -76,6 +76,17 @@ def test_the_session_asks_for_each_stream_in_microseconds_and_falls_back_when_re
     assert [(m.req_stream_id, m.req_message_rate, m.start_stop) for m in rds] == [(M.MAV_DATA_STREAM_POSITION, 10, 1)]
     assert "no SET_MESSAGE_INTERVAL for 33" in said[-1].text
     assert _commands(sent)[-1] == (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 100000.0, 0)
+    # REQUEST_DATA_STREAM has no ACK: on a lossy link it may never have arrived, so it is said again
+    # every STREAM_REFRESH_S (the autopilot takes a repeat as a no-op), and not again after a reboot
+    from mpf_outer.autopilot import STREAM_REFRESH_S
+    for k in range(1, 101):
+        ap.pump(0.1 + 0.1 * k)
+    position = [m for m in sent if m.get_type() == "REQUEST_DATA_STREAM" and m.req_stream_id == M.MAV_DATA_STREAM_POSITION]
+    assert len(position) == 1 + int(10.0 / STREAM_REFRESH_S)    # (the unanswered ATTITUDE's fell back too)
+    ap.restarted()
+    n = len(sent)
+    ap.pump(20.0)
+    assert not any(m.get_type() == "REQUEST_DATA_STREAM" for m in sent[n:])
 
 
 def test_quiet_streams_stops_the_default_streams_the_node_never_reads_after_its_own():
