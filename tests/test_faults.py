@@ -14,10 +14,13 @@ def test_three_rows_of_the_fault_matrix_over_mavlink(tmp_path):
     assert all(r["pass"] and r["healthy_run"] for r in rows), faults.table(rows)
     assert all(r["clock"] == "lockstep" for r in rows)
     base, lossy, silent = by["baseline"], by["target loss 30 %"], by["target silent 30 s"]
-    assert base["relays"] == [] and base["recovery_s"] is None
-    # the faults really happened on the wire...
-    assert all(0.25 < r["down"]["dropped"] / r["down"]["received"] < 0.35 for r in lossy["relays"])
-    assert all(r["down"]["blacked_out"] > 60 for r in silent["relays"])
+    # the healthy fleet's links carry paper-dob3's own 0.1 s delays (fleet.loopback.scenario_links), no loss
+    assert sorted(r["link"] for r in base["relays"]) == ["mesh"] * 3 + ["target"] * 3 and base["recovery_s"] is None
+    assert all(r["down"]["dropped"] == r["down"]["blacked_out"] == 0 for r in base["relays"])
+    # the faults really happened on the wire, on the target's links and on those only...
+    for row, faulty in ((lossy, lambda r: 0.25 < r["down"]["dropped"] / r["down"]["received"] < 0.35),
+                        (silent, lambda r: r["down"]["blacked_out"] > 60)):
+        assert all(faulty(r) == (r["link"] == "target") for r in row["relays"]), row["relays"]
     # ...and cost what they should: nothing much for the loss, a hold and a recovery for the silence
     assert lossy["mpf_error_p95_m"] < 2 * base["mpf_error_p95_m"] + 0.2
     assert silent["mpf_error_max_during_fault_m"] > 2.0
