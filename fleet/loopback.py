@@ -84,8 +84,9 @@ def scenario_links(scn: Scenario) -> dict:
       target's own (:class:`~sitl.target_link.TargetBroadcaster`'s dropout, one fix lost to all),
       not the link's, which would also lose the target's clock and heartbeats.
 
-    Empty for a scenario without them (the paper's, most built-ins): a run is then exactly as before.
-    A wall-clock loopback run (``--wall-clock``) does not simulate these; the launcher says so."""
+    Every built-in has section 4.1's 0.1 s on both (from paper-exp1); a fleet file without delays
+    or loss gets nothing here, and its run is exactly as before. A wall-clock loopback run
+    (``--wall-clock``) does not simulate these; the launcher says so."""
     out = {}
     c = scn.communication.link
     if c.loss or c.delay_s or c.jitter_s:
