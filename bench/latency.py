@@ -74,6 +74,7 @@ import time
 import numpy as np
 
 from fleet.scenario import load_scenario
+from mpf_outer import heap
 from mpf_outer.errors import MpfError
 from mpf_outer.run import WallLoop, open_shells
 
@@ -219,6 +220,7 @@ class Loop:
     def __init__(self, shells: list, sitl):
         self.shells, self.sitl = shells, sitl
         self.wall = WallLoop(shells, 1.0)
+        heap.settle()                   # as mpf-outer run does once its nodes are built (mpf_outer.heap)
         self.index = {id(sh): k for k, sh in enumerate(shells)}
         self.window: Window | None = None
         self._next_check = 0.0

@@ -424,6 +424,8 @@ def cmd_sitl(args) -> int:
             n2k(t_sim)
         if truth is not None:
             truth(t_sim)
+    from mpf_outer import heap
+    heap.settle()                        # the vehicles are built: out of the collector's sight (mpf_outer.heap)
     try:
         if args.lockstep:
             server.run(duration_s=args.duration, before_tick=apply_events, on_tick=on_tick, on_advance=n2k)

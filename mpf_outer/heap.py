@@ -7,9 +7,11 @@ project's 2-core machine. A node whose pose arrives during it waits for the whol
 SITL that stops for it sends a hundred vehicles' telemetry at once afterwards, which the nodes
 then serve one after the other (``bench/latency.py``: the 100-node p99).
 
-:func:`settle` is called once a loop's objects are built, just before it starts: it collects what
-set-up left behind and moves every object alive then out of the collector's view (``gc.freeze``,
-made for this: long-lived objects built at start-up). The collector goes on as usual for what the
+:func:`settle` is called by each program once its loop's objects are built, just before the
+loop starts (``mpf-outer run``, ``mpf-sitl``, ``mpf-fleet sitl``; ``bench/latency.py`` as
+``mpf-outer run``), not by the loops themselves, which a test or a user's program may run in a
+process of its own: it collects what set-up left behind and moves every object alive then out of
+the collector's view (``gc.freeze``, made for this: long-lived objects built at start-up). The collector goes on as usual for what the
 loop allocates afterwards, which is small and short-lived. Nothing is leaked: the frozen objects
 are the ones the process keeps until it exits anyway.
 """

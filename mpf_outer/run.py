@@ -693,7 +693,6 @@ class WallLoop:
         """Until ``stop`` is true (a list signal handlers append to, or any object whose truth says
         stop) or node time ``duration_s``; ``service(shell, t, t_wake)`` replaces ``shell.serve``."""
         serve = service or (lambda sh, t, t_wake: sh.serve(t, t_wake))
-        heap.settle()                        # the nodes are built: out of the collector's sight (mpf_outer.heap)
         due, urgent, read, select = self._due, self._urgent, self._read, self.sel.select
         safety = self.SAFETY_S * self.speedup
         while not stop:
@@ -749,7 +748,6 @@ def serve_lockstep(shells: list, duration_s: float | None, stop: list) -> float:
     when its SITL's clock comes, and acks it. Returns the node time it ended at."""
     owner = {fd: sh for sh in shells for fd in sh.fds}
     fds = list(owner)
-    heap.settle()                        # the nodes are built: out of the collector's sight (mpf_outer.heap)
     polled = len(fds) < sum(sh.n_links for sh in shells)
     last_hello = -math.inf
     last_clock = time.monotonic()
@@ -793,6 +791,7 @@ def run(args) -> int:
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    heap.settle()                        # the nodes are built: out of the collector's sight (mpf_outer.heap)
     wall0 = time.monotonic()
     t = 0.0
     try:

@@ -178,6 +178,8 @@ def main(argv=None) -> int:
             server.close()
             return 2
         print(f"target  NMEA 2000 on {n2k.url}", flush=True)
+    from mpf_outer import heap
+    heap.settle()                        # the vehicles are built: out of the collector's sight (mpf_outer.heap)
     try:
         if args.lockstep:
             server.run(duration_s=args.duration, on_advance=n2k)

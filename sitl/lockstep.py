@@ -51,7 +51,6 @@ import struct
 import time
 from dataclasses import dataclass, field
 
-from mpf_outer import heap
 from mpf_outer import lockstep as ls
 from mpf_outer.errors import ConfigError
 
@@ -434,7 +433,6 @@ class LockstepServer:
             sel.register(ep.sock, selectors.EVENT_READ, ep)
         if self.hub is not None:
             sel.register(self.hub.sock, selectors.EVENT_READ, self.hub)
-        heap.settle()                    # the vehicles are built: out of the collector's sight (mpf_outer.heap)
         wall0 = time.monotonic()
         self._wall_origin = wall0
         try:

@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from mpf_outer import heap
-
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, the MAVLink 2 signing epoch
 
 
@@ -284,7 +282,6 @@ class SitlServer:
         sel = selectors.DefaultSelector()
         for ep in self.endpoints:
             sel.register(ep.sock, selectors.EVENT_READ, ep)
-        heap.settle()                    # the vehicles are built: out of the collector's sight (mpf_outer.heap)
         mono0 = time.monotonic()
         if clock_start_unix is not None:
             mono0 -= time.time() - clock_start_unix
