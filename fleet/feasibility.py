@@ -49,8 +49,10 @@ def feasibility(sc) -> list[FeasibilityReport]:
     out = []
     for v in sc.vehicles:
         lim = v.controller.limits
+        formation = ([u.path for u in sc.vehicles] if v.controller.rotation_correction == "formation"
+                     else None)
         out.append(path_demand(v.path, v.controller.vd_ms, t, vb, w, cur, lim.speed_max_ms, lim.rate_max_rads,
-                               vehicle_id=v.id))
+                               vehicle_id=v.id, formation_paths=formation))
     return out
 
 

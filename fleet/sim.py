@@ -275,7 +275,8 @@ class _Fleet:
             poses=[None] * len(sc.vehicles),
             states=[vm.VehicleState.start(sc.dim, np.array(v.start_pos_ned_m), v.start_yaw_rad)
                     for v in sc.vehicles],
-            ctrls=[CmpfController(v.controller, v.path, gamma0=v.gamma0_m, vehicle_id=v.id) for v in sc.vehicles],
+            ctrls=[CmpfController(v.controller, v.path, gamma0=v.gamma0_m, vehicle_id=v.id,
+                                 formation_paths=[u.path for u in sc.vehicles]) for v in sc.vehicles],
             ests=[TargetEstimator(sc.estimator)] * len(sc.vehicles),  # shared until their fixes differ
             eps=[np.array(v.controller.epsilon_m) for v in sc.vehicles],
         )

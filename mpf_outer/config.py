@@ -3,29 +3,31 @@
 Defaults are the paper's experimental values (section 4.1-4.2) where the paper
 gives them; the rest are ours and marked ``(ours)`` with the reason.
 
-=================  ====================  ====================================================
-field              default               source
-=================  ====================  ====================================================
-epsilon_m          (1, 0)                paper 4.1
-kp                 (0.2, 0.2)            paper 4.1, K_p = diag(0.2, 0.2)
-vd_ms              1.0                   paper 4.1
-k_e                2.0                   paper 4.1
-eta_sat_m          0.5                   ours: k_e * eta_sat = v_d, so (21) can at most stop
-                                         the virtual point, never run it backwards
-k_c                0.1                   paper 4.1
-rho_ms             0.0                   paper 4.2.1 (0.2 in 4.2.2-4.2.3)
-eps_w_m            0.5                   paper 4.2.2
-observer           False                 paper 4.2.3 turns it on
-k1, k2             (2, 2), (1, 1)        the authors' code (the paper gives none)
-k_w1, k_w2         2.0, 1.0              the authors' code
-neighbour_timeout  5.0 s                 ours: five missed 1 Hz messages
-limits             LAUV: 0..1.7 m/s,     paper 4.1 (v_C = 1.7 m/s, w_C = 1 rad/s are
-                   +-1 rad/s             "approximately the upper saturation limits")
-turn_exit_ms       0.1                   ours: hysteresis of the turning manoeuvre (enter at
-                                         v_f < 0, leave at v_f > 0.1 m/s)
-turn_flip_m        1.0                   ours: the turn direction reverses only when the point
-                                         is more than 1 m on the other side (no left-right chatter)
-=================  ====================  ====================================================
+====================  ====================  ====================================================
+field                 default               source
+====================  ====================  ====================================================
+epsilon_m             (1, 0)                paper 4.1
+kp                    (0.2, 0.2)            paper 4.1, K_p = diag(0.2, 0.2)
+vd_ms                 1.0                   paper 4.1
+k_e                   2.0                   paper 4.1
+eta_sat_m             0.5                   ours: k_e * eta_sat = v_d, so (21) can at most stop
+                                            the virtual point, never run it backwards
+k_c                   0.1                   paper 4.1
+rho_ms                0.0                   paper 4.2.1 (0.2 in 4.2.2-4.2.3)
+eps_w_m               0.5                   paper 4.2.2
+observer              False                 paper 4.2.3 turns it on
+k1, k2                (2, 2), (1, 1)        the authors' code (the paper gives none)
+k_w1, k_w2            2.0, 1.0              the authors' code
+neighbour_timeout     5.0 s                 ours: five missed 1 Hz messages
+limits                LAUV: 0..1.7 m/s,     paper 4.1 (v_C = 1.7 m/s, w_C = 1 rad/s are
+                      +-1 rad/s             "approximately the upper saturation limits")
+turn_exit_ms          0.1                   ours: hysteresis of the turning manoeuvre (enter at
+                                            v_f < 0, leave at v_f > 0.1 m/s)
+turn_flip_m           1.0                   ours: the turn direction reverses only when the point
+                                            is more than 1 m on the other side (no left-right chatter)
+rotation_correction   "vehicle"             paper (23) on the vehicle's own path; "formation" (ours):
+                                            (22) solved over the formation's paths, one value for all
+====================  ====================  ====================================================
 """
 
 from __future__ import annotations
@@ -127,6 +129,9 @@ class Limits:
                 raise ConfigError(f"limits.{name}: must be >= 0, got {getattr(self, name)}")
 
 
+ROTATION_CORRECTIONS = ("vehicle", "formation")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Gains and options of the CMPF law for one vehicle (see the module table)."""
@@ -156,6 +161,11 @@ class ControllerConfig:
     adaptive_up_ms2: float = 0.05
     adaptive_expire_s: float = 5.0
     adaptive_tau_s: float = 0.5
+    # The rotation correction g_w in (7): "vehicle" is the paper's (23), the least-squares solution
+    # of (22) on this vehicle's own path; "formation" (ours, coordination.formation_rotation_correction)
+    # solves (22) over every path of the formation at once, so that all vehicles get the same g_w
+    # and the consensus (24) is not fought by it on paths that are not circles round the target.
+    rotation_correction: str = "vehicle"
 
     def __post_init__(self):
         if self.dim not in (2, 3):
@@ -182,6 +192,9 @@ class ControllerConfig:
         for name in ("observer", "adaptive_speed"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"controller.{name}: expected true or false, got {getattr(self, name)!r}")
+        if self.rotation_correction not in ROTATION_CORRECTIONS:
+            raise ConfigError(f"controller.rotation_correction: expected one of "
+                              f"{', '.join(repr(m) for m in ROTATION_CORRECTIONS)}, got {self.rotation_correction!r}")
         if not isinstance(self.limits, Limits):
             raise ConfigError(f"controller.limits: expected a Limits, got {type(self.limits).__name__}")
         # Delta must be invertible for this epsilon (raises RankDeficientError).

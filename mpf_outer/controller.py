@@ -36,6 +36,7 @@ import numpy as np
 from . import coordination as coord
 from . import law
 from .config import ControllerConfig
+from .errors import ConfigError
 from .geometry import rotation
 from .observer import DisturbanceObserver
 from .paths import Path
@@ -115,9 +116,21 @@ class CmpfController:
     """The CMPF outer loop of one vehicle (Theorems 1-3 of the paper)."""
 
     def __init__(self, config: ControllerConfig, path: Path, gamma0: float = 0.0, vehicle_id=None,
-                 *, generic: bool = False):
+                 *, generic: bool = False, formation_paths=None):
+        """``formation_paths``: every path of the formation, this vehicle's among them, which
+        ``rotation_correction = "formation"`` needs (the fleet file's; ignored otherwise)."""
         if path.dim != config.dim:
             raise ValueError(f"path is {path.dim}D but controller.dim = {config.dim}")
+        self._formation_paths = None
+        if config.rotation_correction == "formation":
+            paths = tuple(formation_paths or ())
+            if not paths:
+                raise ConfigError("controller.rotation_correction = 'formation' needs the formation's paths "
+                                  "(every vehicle's, from the fleet file)")
+            if any(p.dim != path.dim for p in paths):
+                raise ConfigError("controller.rotation_correction = 'formation': the formation's paths are "
+                                  "not all of this vehicle's dimension")
+            self._formation_paths = paths
         self.config = config
         self.path = path
         self.vehicle_id = vehicle_id
@@ -235,7 +248,8 @@ class CmpfController:
         p_path, grad = self.path.evaluate(self.gamma)
         e = law.mpf_error(pos, R, self._eps, law.desired_position(p_t, R_t, p_path))
         _, g_e = coord.error_correction(e, R, R_t, grad, cfg.k_e, cfg.eta_sat_m)
-        g_w = coord.rotation_correction(p_path, grad, w_t)
+        g_w = (coord.rotation_correction(p_path, grad, w_t) if self._formation_paths is None
+               else coord.formation_rotation_correction(self._formation_paths, self.gamma, w_t))
         v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
         gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
 
@@ -303,7 +317,8 @@ class CmpfController:
         # 3. MPF error (3), (5); corrections (21), (23), consensus (24); gamma_dot (6)-(7).
         ex, ey = law.planar_mpf_error(x, y, c, s, e1, e2, x_t, y_t, ct, st, ppx, ppy)
         _, g_e = coord.planar_error_correction(ex, ey, c, s, ct, st, gx, gy, k_e, eta_sat_m)
-        g_w = coord.planar_rotation_correction(ppx, ppy, gx, gy, w_t)
+        g_w = (coord.planar_rotation_correction(ppx, ppy, gx, gy, w_t) if self._formation_paths is None
+               else coord.planar_formation_rotation_correction(self._formation_paths, self.gamma, w_t))
         v_r = coord.consensus(self.gamma, self.neighbours.gammas(t), k_c, self._period)
         gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
         # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).

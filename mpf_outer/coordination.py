@@ -11,6 +11,9 @@ Neighbour path variables arrive as messages at about 1 Hz; between messages
 (not only held) and forgets it after a timeout, so a silent neighbour stops
 pulling on the consensus instead of pulling towards a stale value.
 
+With ``rotation_correction = "formation"`` (ours, :func:`formation_rotation_correction`) every
+vehicle takes one g_w, (22) solved over the whole formation's paths, in place of its own (23).
+
 With ``adaptive_speed`` (ours, :class:`ReferenceSpeed`) the formation's ``v_d`` in (6) becomes
 a fleet-wide reference speed ``v_ref(t) <= v_d``, the progress of the vehicle held back most,
 so that a vehicle the sea saturates is not left behind.
@@ -69,6 +72,56 @@ def planar_rotation_correction(px, py, gx, gy, w_t) -> float:
     frame, the target's yaw rate ``w_t``.
     """
     return -w_t * (gy * px - gx * py) / (gx * gx + gy * gy)
+
+
+def formation_rotation_correction(paths, gamma: float, target_rate_rads) -> float:
+    """One rotation correction for the whole formation (ours): (22) solved over every path at once.
+
+    The paper's (23) is the least-squares solution of (22), ``grad p g_w = -S(w_t) p``, for one
+    vehicle: the path variable slides so that the target's rotation moves the vehicle's point
+    as little as possible. On circles round the target every vehicle gets the same ``-w_t R``;
+    on any other path (a figure-eight, a circle off the target) each gets its own, and the
+    differences enter the consensus error dynamics as an input that does not vanish at
+    agreement, of order ``|g_w_i - g_w_j| / (k_c lambda_2)`` of disagreement for as long as the
+    target turns (ring5-strong-current: 1.3 m/s against 0.14 1/s, a formation 10-15 m apart).
+
+    Here the one ``g`` that makes (22) hold best over all the formation's paths ``p_j``, each at
+    the formation's agreed path variable ``gamma`` (this vehicle's own)::
+
+        g_F = argmin_g  sum_j || grad p_j g + S(w_t) p_j ||^2
+            = -sum_j grad p_j^T S(w_t) p_j / sum_j ||grad p_j||^2
+
+    With one path it is (23). Every vehicle computes it from the fleet file's paths (no
+    message), so in agreement all take the same value and the consensus error dynamics are
+    the paper's. Off agreement the values differ by at most ``|w_t| L_F |gamma_i - gamma_j|``,
+    ``L_F`` the Lipschitz constant of ``g_F / w_t`` in ``gamma``: a perturbation that vanishes
+    at agreement, so Theorem 3's consensus holds while ``k_c lambda_2 > max |w_t| L_F`` (the
+    small-gain condition, ours; ring5-strong-current: L_F = 0.29, 0.0075 1/s against 0.138).
+    The price falls on the path following: each vehicle's feed-forward (10) carries the part of
+    the rotation ``(g_w_i - g_F) grad p_i`` that its own (23) would have slid away, so a vehicle
+    far from the target moves with the rotating formation and asks more speed
+    (:func:`mpf_outer.design.path_demand` with ``formation_paths``), and errors in the target's
+    estimated yaw rate reach it times its distance from the target instead of sliding its
+    path variable."""
+    num = den = 0.0
+    w = np.asarray(target_rate_rads, dtype=float)
+    S = skew(w)
+    for path in paths:
+        p, grad = path.evaluate(gamma)
+        num += float(grad @ (S @ p))
+        den += float(grad @ grad)
+    return -num / den
+
+
+def planar_formation_rotation_correction(paths, gamma: float, w_t: float) -> float:
+    """:func:`formation_rotation_correction` for n = 2, on floats: ``-w_t sum_j (g_y p_x - g_x p_y)_j
+    / sum_j ||g_j||^2`` over the paths' :meth:`evaluate_planar` at ``gamma``."""
+    num = den = 0.0
+    for path in paths:
+        px, py, gx, gy = path.evaluate_planar(gamma)
+        num += gy * px - gx * py
+        den += gx * gx + gy * gy
+    return -w_t * num / den
 
 
 def consensus(gamma: float, neighbour_gammas, k_c: float, period: float | None = None) -> float:

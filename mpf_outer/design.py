@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import coordination as coord
+
 
 @dataclass(frozen=True)
 class RhoBound:
@@ -207,7 +209,8 @@ STEERAGE_SPEED_MS = 0.3
 
 
 def path_demand(path, vd_ms: float, t_s, target_vel_body_ms, target_rate_rads, current_ms: float,
-                speed_max_ms: float, rate_max_rads: float, vehicle_id=None, samples: int = 360) -> FeasibilityReport:
+                speed_max_ms: float, rate_max_rads: float, vehicle_id=None, samples: int = 360,
+                formation_paths=None) -> FeasibilityReport:
     """What following ``path`` (planar, in the target's frame) asks of a vehicle at steady state.
 
     For each of ``samples`` points of the path and each instant of the target's motion (its
@@ -219,7 +222,10 @@ def path_demand(path, vd_ms: float, t_s, target_vel_body_ms, target_rate_rads, c
     and the vehicle must make ``|v_g| + |d_v|`` through the water when the current is against
     it (the worst case of any direction), and turn at ``w_t + d(angle of v_g)/dgamma gamma_dot``
     where the point moves at ``STEERAGE_SPEED_MS`` or more (slower, it can turn round instead).
-    Returns the worst of each over the path and the motion, against the limits."""
+    With ``formation_paths`` (``rotation_correction = "formation"``) ``g_w`` is the formation's
+    one value (:func:`mpf_outer.coordination.formation_rotation_correction`) at each ``gamma``
+    instead of (23) on this path. Returns the worst of each over the path and the motion,
+    against the limits."""
     g = np.linspace(*path.gamma_span_m, samples, endpoint=not path.closed)
     P = np.empty((samples, 2))
     Gr = np.empty((samples, 2))
@@ -231,7 +237,11 @@ def path_demand(path, vd_ms: float, t_s, target_vel_body_ms, target_rate_rads, c
     t = np.asarray(t_s, dtype=float).reshape(-1)
     Sp = np.stack([-P[:, 1], P[:, 0]], axis=1)                      # S p (per unit rate)
     gg = np.einsum("ij,ij->i", Gr, Gr)
-    g_w = -w[:, None] * np.einsum("ij,ij->i", Gr, Sp)[None, :] / gg[None, :]        # (23), (K, G)
+    if formation_paths is None:
+        m = np.einsum("ij,ij->i", Gr, Sp) / gg                                     # (23) per unit rate
+    else:
+        m = -np.array([coord.planar_formation_rotation_correction(formation_paths, float(gi), 1.0) for gi in g])
+    g_w = -w[:, None] * m[None, :]                                                 # (K, G)
     gdot = vd_ms + g_w
     vg = vb[:, None, :] + w[:, None, None] * Sp[None] + Gr[None] * gdot[:, :, None]  # (K, G, 2)
     speed = np.linalg.norm(vg, axis=2) + float(current_ms)

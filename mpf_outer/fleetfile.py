@@ -457,7 +457,8 @@ def node_for(fleet: FleetNodes, vehicle_id: int, **overrides) -> NodeCore:
     spec = vehicle_spec(fleet, vehicle_id)
     if spec.controller.dim != 2:
         raise ConfigError("dim = 3: the node carries the planar law only (no autopilot profile takes the 3D law)")
-    ctrl = CmpfController(spec.controller, spec.path, gamma0=spec.gamma0_m, vehicle_id=vehicle_id)
+    ctrl = CmpfController(spec.controller, spec.path, gamma0=spec.gamma0_m, vehicle_id=vehicle_id,
+                          formation_paths=[v.path for v in fleet.vehicles])
     return NodeCore(node_config(fleet, vehicle_id, **overrides), ctrl, TargetEstimator(fleet.estimator))
 
 

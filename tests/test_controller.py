@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from mpf_outer import coordination as coord
 from mpf_outer.config import ControllerConfig, Limits
 from mpf_outer.errors import ConfigError
 from mpf_outer.controller import CmpfController, TargetInput
@@ -269,3 +270,32 @@ def test_planar_fast_path_equals_the_generic_law(rho, observer, eps, path):
             else:
                 assert np.allclose(va, vb, rtol=1e-9, atol=1e-9), f
         pos, yaw = step2(pos, yaw, sa.speed_ms, sa.yaw_rate_rads, 0.1, (0.1, 0.05), 0.01)
+
+
+def test_the_formation_rotation_correction_runs_the_same_in_the_planar_and_generic_steps():
+    """rotation_correction = "formation": g_w is the formation's one value of (22) at this vehicle's
+    gamma, in both steps, and not the vehicle's own (23) (here a circle off the formation's others)."""
+    paths = [Ellipse(semi_major_m=40.0, semi_minor_m=15.0), Circle(radius_m=10.0), Circle(radius_m=25.0)]
+    cfg = ControllerConfig(rotation_correction="formation")
+    a = CmpfController(cfg, paths[0], gamma0=3.0, formation_paths=paths)
+    b = CmpfController(cfg, paths[0], gamma0=3.0, generic=True, formation_paths=paths)
+    own = CmpfController(ControllerConfig(), paths[0], gamma0=3.0)
+    pos, yaw = np.array([10.0, -20.0]), 0.4
+    tgt = TargetInput(np.zeros(2), 0.0, np.array([0.5, 0.0]), 0.03)
+    for k in range(50):
+        t = 0.1 * k
+        sa, sb, so = (c.step(t, pos, rot2(yaw), tgt) for c in (a, b, own))
+        assert sa.g_w == pytest.approx(sb.g_w, rel=1e-12)
+        assert sa.g_w == pytest.approx(coord.formation_rotation_correction(paths, a.gamma, 0.03), rel=1e-12)
+        assert sa.speed_ms == pytest.approx(sb.speed_ms, rel=1e-9, abs=1e-12)
+        pos, yaw = step2(pos, yaw, sa.speed_ms, sa.yaw_rate_rads, 0.1, (0.0, 0.0), 0.0)
+    p, g = paths[0].evaluate(own.gamma)
+    assert so.g_w == pytest.approx(coord.rotation_correction(p, g, 0.03), rel=1e-12)
+    assert abs(so.g_w - coord.formation_rotation_correction(paths, own.gamma, 0.03)) > 0.05
+
+
+def test_the_formation_rotation_correction_needs_the_formation_and_a_known_name():
+    with pytest.raises(ConfigError, match="rotation_correction = 'formation' needs the formation's paths"):
+        CmpfController(ControllerConfig(rotation_correction="formation"), Circle(radius_m=25.0))
+    with pytest.raises(ConfigError, match="controller.rotation_correction: expected one of 'vehicle', 'formation'"):
+        ControllerConfig(rotation_correction="fleet")

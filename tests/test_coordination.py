@@ -9,7 +9,7 @@ import pytest
 from mpf_outer import coordination as coord
 from mpf_outer.design import consensus_report
 from mpf_outer.geometry import rot2
-from mpf_outer.paths import Circle, Ellipse
+from mpf_outer.paths import Circle, Ellipse, Lemniscate
 
 
 @pytest.mark.parametrize("radius, phase, w_t", [(25.0, 0.0, 0.5 / 60), (25.0, 2.1, -0.03), (10.0, -1.0, 0.2)])
@@ -36,6 +36,45 @@ def test_rotation_correction_is_the_least_squares_solution_22():
         best = np.linalg.norm(g * g_w + S @ p)
         for delta in (-1e-3, 1e-3):
             assert np.linalg.norm(g * (g_w + delta) + S @ p) > best
+
+
+def test_formation_rotation_correction_of_one_path_is_23():
+    path = Ellipse(semi_major_m=40.0, semi_minor_m=15.0)
+    for gamma in np.linspace(0, path.period, 9):
+        p, g = path.evaluate(gamma)
+        assert coord.formation_rotation_correction([path], gamma, 0.03) == pytest.approx(
+            coord.rotation_correction(p, g, 0.03), rel=1e-12)
+
+
+def test_formation_rotation_correction_of_circles_is_minus_omega_times_their_mean_radius():
+    """Unit-speed circles round the target: each (23) is -w R_j, the formation's one value the mean."""
+    w_t = -0.02
+    paths = [Circle(radius_m=10.0, phase_rad=0.3), Circle(radius_m=30.0, phase_rad=2.0), Circle(radius_m=25.0)]
+    for gamma in (0.0, 7.0, 40.0):
+        assert coord.formation_rotation_correction(paths, gamma, w_t) == pytest.approx(-w_t * 65.0 / 3, rel=1e-12)
+        assert coord.planar_formation_rotation_correction(paths, gamma, w_t) == pytest.approx(
+            -w_t * 65.0 / 3, rel=1e-12)
+
+
+def test_formation_rotation_correction_is_the_least_squares_solution_of_22_over_every_path():
+    """One g for all: sum_j ||grad p_j g + S(w) p_j||^2 is least there (and the planar form agrees)."""
+    paths = [Lemniscate(half_width_m=30.0, center_m=(0.0, 20.0), phase_rad=math.radians(72.0 * k))
+             for k in range(5)]
+    w_t = math.radians(1.5)
+    S = np.array([[0.0, -w_t], [w_t, 0.0]])
+
+    def cost(gamma, g_w):
+        return sum(float(np.sum((g * g_w + S @ p) ** 2)) for p, g in (q.evaluate(gamma) for q in paths))
+
+    for gamma in np.linspace(0, paths[0].period, 13):
+        g_f = coord.formation_rotation_correction(paths, gamma, w_t)
+        assert coord.planar_formation_rotation_correction(paths, gamma, w_t) == pytest.approx(g_f, rel=1e-12,
+                                                                                              abs=1e-15)
+        for delta in (-1e-3, 1e-3):
+            assert cost(gamma, g_f + delta) > cost(gamma, g_f)
+        # each vehicle's own (23) differs from it (the figure-eights' lobes are 5-50 m from the target)
+        own = [coord.rotation_correction(*q.evaluate(gamma), w_t) for q in paths]
+        assert min(own) < g_f < max(own)
 
 
 def test_error_correction_is_the_gradient_of_v_and_saturates():

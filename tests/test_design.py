@@ -93,6 +93,26 @@ def test_a_turning_target_does_not_load_a_circle_centred_on_it_but_loads_a_lemni
     assert d.speed_needed_ms <= c.speed_needed_ms + math.radians(3.0) * lem.max_radius() + 1e-6
 
 
+def test_path_demand_with_the_formation_rotation_correction_worked_by_hand():
+    """Circles of 10 and 30 m round a target turning at 0.05 rad/s in place, vd = 0, no current.
+    Each one's own (23) is -w R, which cancels its rotation exactly: no speed needed. The
+    formation's one value is -w (10 + 30) / 2 = -20 w, which leaves each |w (R - 20)| = 0.5 m/s
+    along its circle; its point goes round the target at w + gamma_dot / R = w (1 - 20 / R), and
+    its velocity turns with it: 0.05 rad/s on the small circle (backwards), 0.0167 on the large."""
+    from mpf_outer.design import path_demand
+    from mpf_outer.paths import Circle
+
+    small, large = Circle(radius_m=10.0), Circle(radius_m=30.0)
+    t, vb, w = np.arange(3.0), np.zeros((3, 2)), np.full(3, 0.05)
+    for path in (small, large):
+        assert path_demand(path, 0.0, t, vb, w, 0.0, 1.7, 1.0).speed_needed_ms == pytest.approx(0.0, abs=1e-9)
+        rep = path_demand(path, 0.0, t, vb, w, 0.0, 1.7, 1.0, formation_paths=[small, large], samples=720)
+        assert rep.speed_needed_ms == pytest.approx(0.5, rel=1e-9)
+    for path, rate in ((small, 0.05), (large, 0.05 / 3)):
+        rep = path_demand(path, 0.0, t, vb, w, 0.0, 1.7, 1.0, formation_paths=[small, large], samples=720)
+        assert rep.rate_needed_rads == pytest.approx(rate, rel=1e-3)
+
+
 def test_mpf_fleet_sim_says_before_it_runs_which_vehicle_the_mission_saturates(capsys):
     """paper-dob3: vd 1.0 round a 0.5 m/s target in a 0.25 m/s current asks 1.75 m/s of a 1.7 m/s
     LAUV where its circle runs with the target (the 4-6 % of steps the runs show saturated)."""

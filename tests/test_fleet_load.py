@@ -144,3 +144,29 @@ def test_mpf_fleet_run_of_real_vehicles_needs_an_origin_before_starting_nodes(tm
     r = _fleet_cli("run", path, "--out", str(tmp_path / "run"))
     assert r.returncode == 2 and "origin: lat_deg and lon_deg are required to run over MAVLink" in r.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_a_node_of_a_formation_correction_fleet_knows_every_vehicles_path(tmp_path):
+    """rotation_correction = "formation" needs the formation's paths: each node takes them from the
+    fleet file, and its g_w is the formation's value at its own gamma, the simulation's."""
+    import math
+
+    import numpy as np
+
+    from mpf_outer import coordination as coord
+    from mpf_outer.controller import TargetInput
+    from mpf_outer.fleetfile import node_for
+
+    f = tmp_path / "fleet.toml"
+    f.write_text('extends = "ring5-strong-current"\n[controller]\nrotation_correction = "formation"\n')
+    fleet = load_fleet_nodes(str(f))
+    sc = load_scenario(str(f))
+    paths = [v.path for v in sc.vehicles]
+    node = node_for(fleet, 3)
+    ctrl = node.controller
+    tgt = TargetInput(np.zeros(2), 0.0, np.array([0.5, 0.0]), math.radians(1.5))
+    sp = ctrl.step(0.0, np.array([0.0, 70.0]), np.eye(2), tgt)
+    assert sp.g_w == pytest.approx(coord.formation_rotation_correction(paths, ctrl.gamma, math.radians(1.5)),
+                                   rel=1e-12)
+    own = coord.rotation_correction(*paths[2].evaluate(ctrl.gamma), math.radians(1.5))
+    assert abs(sp.g_w - own) > 0.1

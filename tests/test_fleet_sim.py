@@ -170,6 +170,28 @@ def test_five_vehicle_ring_on_a_lemniscate_agrees():
     assert max(v["mpf_error_p95_m"] for v in m["vehicles"].values()) < 1.5
 
 
+def test_the_formation_rotation_correction_keeps_figure_eights_together_through_a_turn():
+    """ring5-strong-current's first turn (350-415 s), fed the true target so that only the law is
+    measured. Each vehicle's own (23) slides its path variable by up to 1.3 m/s against its
+    neighbours', and the paper's consensus gain holds them 10 m apart; the formation's one
+    value of (22) (rotation_correction = "formation") leaves the consensus nothing to fight."""
+    out = {}
+    for mode in ("vehicle", "formation"):
+        sc = load_scenario("ring5-strong-current").with_overrides(
+            seed=1, duration_s=450.0, patch={"transient_s": 330.0, "controller": {"rotation_correction": mode}})
+        res = simulate(sc, true_target=True)
+        out[mode] = compute_metrics(res)
+        turning = (res.trace.t >= 350.0) & (res.trace.t < 415.0)
+        g_w = res.trace.g_w[turning]
+        if mode == "formation":   # one value (each at its own gamma, the formation's agreed one)
+            assert np.ptp(g_w, axis=1).max() < 0.05
+        else:
+            assert np.ptp(g_w, axis=1).max() > 0.8
+    assert out["vehicle"]["gamma_disagreement_p95_m"] > 8.0
+    assert out["formation"]["gamma_disagreement_p95_m"] < 1.5
+    assert max(v["mpf_error_p95_m"] for v in out["formation"]["vehicles"].values()) < 0.5
+
+
 def test_3d_scenario_runs_and_converges():
     d = {
         "name": "auv3d", "dim": 3, "duration_s": 300.0,
