@@ -13,9 +13,8 @@
   turn rate a path round a moving, turning target asks of a vehicle in a current, against its
   limits (``mpf-fleet sim`` and ``run`` print it before they start).
 * :func:`consensus_report` gives the convergence rate ``k_c lambda_2(L)`` of
-  (25) and warns when ``k_c lambda_max(L) T_msg >= 1``: a discrete consensus
-  step with 1 Hz messages then overshoots (our rule of thumb for sampled
-  consensus; the paper's analysis is continuous-time).
+  (25) and the largest ``k_c`` the sampled consensus stands (:func:`consensus_gain_limit`,
+  ours; the paper's analysis is continuous-time), and warns above it.
 """
 
 from __future__ import annotations
@@ -114,6 +113,7 @@ class ConsensusReport:
     lambda_max: float
     k_c: float
     message_period_s: float
+    k_c_max: float = math.inf
 
     @property
     def rate_per_s(self) -> float:
@@ -133,10 +133,15 @@ class ConsensusReport:
         out = []
         if not self.connected:
             out.append("communication graph is not connected (lambda_2 = 0): the formation cannot agree")
-        if self.sampled_gain >= 1.0:
+        if self.k_c >= self.k_c_max:
             out.append(
-                f"k_c * lambda_max(L) * T_msg = {self.sampled_gain:.2f} >= 1: consensus will overshoot "
-                "or oscillate at this message period; lower k_c or send more often"
+                f"k_c = {self.k_c:g} >= {self.k_c_max:.3g}, the most the consensus stands with messages every "
+                f"{self.message_period_s:g} s: the path variables will oscillate apart; lower k_c or send more often"
+            )
+        elif self.k_c >= 0.5 * self.k_c_max:
+            out.append(
+                f"k_c = {self.k_c:g} is more than half of {self.k_c_max:.3g}, the most the consensus stands with "
+                f"messages every {self.message_period_s:g} s: little margin for lost or late messages"
             )
         return out
 
@@ -144,7 +149,7 @@ class ConsensusReport:
         s = (
             f"consensus rate k_c*lambda_2 = {self.rate_per_s:.3f} 1/s (time constant "
             f"{(1.0 / self.rate_per_s if self.rate_per_s > 0 else float('inf')):.1f} s), "
-            f"k_c*lambda_max*T_msg = {self.sampled_gain:.2f}"
+            f"k_c*lambda_max*T_msg = {self.sampled_gain:.2f}, stable up to k_c = {self.k_c_max:.3g}"
         )
         return "; ".join([s, *self.warnings])
 
@@ -153,8 +158,67 @@ def consensus_report(L, k_c: float, message_period_s: float) -> ConsensusReport:
     """Eigenvalues of the Laplacian ``L`` and what they mean for (24)-(25)."""
     eig = np.sort(np.linalg.eigvalsh(np.asarray(L, dtype=float)))
     lam2 = float(eig[1]) if eig.size > 1 else 0.0
+    k_max = consensus_gain_limit(L, message_period_s) if lam2 > 1e-9 else math.inf
     return ConsensusReport(lambda_2=lam2, lambda_max=float(eig[-1]), k_c=float(k_c),
-                           message_period_s=float(message_period_s))
+                           message_period_s=float(message_period_s), k_c_max=k_max)
+
+
+def sampled_consensus_map(L, k_c: float, period_s: float) -> np.ndarray:
+    """The consensus (24) over one message period, as the nodes run it (ours): ``(gamma, r)`` at one
+    send to the next, ``r`` the rate each vehicle sends with its path variable.
+
+    Between messages each vehicle integrates ``gamma_dot_i = -k_c (d_i gamma_i - sum_j gamma_hat_j)``
+    (the drive v_d and the corrections are common or external, left out) on its own gamma, while
+    :class:`~mpf_outer.coordination.NeighbourTable` carries each neighbour's last value forward at
+    the rate it sent, ``gamma_hat_j = gamma_j(t_k) + r_j(t_k) tau``. All send together, lose
+    nothing and are heard at once: the worst timing (staggered sends stood more than twice the
+    gain in simulation; a lost message doubles one horizon). With ``D``, ``A`` the degree and
+    adjacency of ``L``, the augmented flow ``y = (gamma, gamma_k, tau r_k, r_k)``::
+
+        y_dot = [[-k D, k A, k A, 0], [0, 0, 0, 0], [0, 0, 0, I], [0, 0, 0, 0]] y
+
+    is exact, so ``gamma_{k+1} = Phi[0] y(0)`` with ``Phi = expm(G T)``, and the rate sent next is
+    ``r_{k+1} = -k D gamma_{k+1} + k A (gamma_k + T r_k)``. Returns the 2N x 2N matrix."""
+    from scipy.linalg import expm
+
+    L = np.asarray(L, dtype=float)
+    n = L.shape[0]
+    D = np.diag(np.diag(L))
+    A = D - L
+    k, T = float(k_c), float(period_s)
+    Z, I = np.zeros((n, n)), np.eye(n)
+    G = np.block([[-k * D, k * A, k * A, Z], [Z, Z, Z, Z], [Z, Z, Z, I], [Z, Z, Z, Z]])
+    Phi = expm(G * T)[:n]
+    g_next = np.hstack([Phi[:, :n] + Phi[:, n:2 * n], Phi[:, 3 * n:]])        # of (gamma_k, r_k)
+    r_next = -k * D @ g_next + k * np.hstack([A, T * A])
+    return np.vstack([g_next, r_next])
+
+
+def consensus_gain_limit(L, period_s: float) -> float:
+    """The largest ``k_c`` for which :func:`sampled_consensus_map` is stable: every eigenvalue but the
+    agreement's (1: all path variables equal, at rest) inside the unit circle. Found on a
+    logarithmic grid and refined by bisection; inf when nothing up to 100 / lambda_max fails."""
+    L = np.asarray(L, dtype=float)
+    lam_max = float(np.linalg.eigvalsh(L)[-1])
+    if lam_max <= 0.0:
+        return math.inf
+
+    def stable(k: float) -> bool:
+        ev = np.linalg.eigvals(sampled_consensus_map(L, k, period_s))
+        ev = np.delete(ev, int(np.argmin(np.abs(ev - 1.0))))          # the agreement
+        return bool(np.all(np.abs(ev) < 1.0 - 1e-12))
+
+    grid = np.geomspace(1e-3, 100.0, 60) / (lam_max * period_s)
+    prev = None
+    for k in grid:
+        if not stable(float(k)):
+            lo, hi = (prev if prev is not None else 0.0), float(k)
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+            return lo
+        prev = float(k)
+    return math.inf
 
 
 # -- feasibility: what the law will ask of each vehicle (ours: issue 11) -----------------------

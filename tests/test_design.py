@@ -39,15 +39,58 @@ def test_steady_state_error_branches():
     assert steady_state_error(0.5, 0.05, 0.5, 0.2) == pytest.approx(0.45 / 0.2)   # outside: (D - rho)/kp
 
 
+def _sampled_consensus_spread(L, k_c: float, period_s: float, t_end_s: float, dt: float = 0.002) -> tuple:
+    """(24) as the nodes run it: each vehicle integrates its own gamma, its neighbours' values come
+    every period_s (all at once) into a NeighbourTable that carries them on at the rate sent.
+    Returns the spread of the path variables at a third of the run and at its end."""
+    from mpf_outer.coordination import NeighbourTable, consensus
+
+    n = L.shape[0]
+    nb = [[j for j in range(n) if j != i and L[i, j] != 0] for i in range(n)]
+    gamma = np.random.default_rng(3).normal(0.0, 5.0, n)
+    rate = np.zeros(n)
+    tables = [NeighbourTable(timeout_s=10.0) for _ in range(n)]
+    steps, every = round(t_end_s / dt), round(period_s / dt)
+    spreads = []
+    for k in range(steps):
+        t = k * dt
+        if k % every == 0:
+            for i in range(n):
+                for j in nb[i]:
+                    tables[j].receive(i, gamma[i], rate[i], t)
+        rate = np.array([consensus(gamma[i], tables[i].gammas(t), k_c) for i in range(n)])
+        gamma = gamma + rate * dt
+        spreads.append(np.ptp(gamma))
+    return spreads[steps // 3], spreads[-1]
+
+
+def test_the_consensus_gain_limit_is_where_the_nodes_consensus_stops_converging():
+    """sampled_consensus_map against the consensus run as the nodes run it, on the ring of five
+    at 1 Hz: below the limit the spread shrinks, above it it grows."""
+    from mpf_outer.design import consensus_gain_limit
+
+    ring = laplacian(5, [(i, (i + 1) % 5) for i in range(5)])
+    k_max = consensus_gain_limit(ring, 1.0)
+    early, late = _sampled_consensus_spread(ring, 0.85 * k_max, 1.0, 90.0)
+    assert late < 0.1 * early
+    early, late = _sampled_consensus_spread(ring, 1.15 * k_max, 1.0, 90.0)
+    assert late > 10.0 * early
+
+
 def test_consensus_report_rate_and_sampling_warning():
     L = laplacian(3, [(0, 1), (1, 2), (0, 2)])
     rep = consensus_report(L, 0.1, 1.0)
     assert rep.lambda_2 == pytest.approx(3.0) and rep.lambda_max == pytest.approx(3.0)
     assert rep.rate_per_s == pytest.approx(0.3) and rep.warnings == []
-    bad = consensus_report(L, 0.4, 1.0)   # 0.4 * 3 * 1 >= 1
-    assert any(">= 1" in w for w in bad.warnings)
-    ring5 = consensus_report(laplacian(5, [(i, (i + 1) % 5) for i in range(5)]), 0.1, 1.0)
-    assert ring5.lambda_2 == pytest.approx(2 - 2 * np.cos(2 * np.pi / 5))
+    ring = laplacian(5, [(i, (i + 1) % 5) for i in range(5)])
+    ring5 = consensus_report(ring, 0.1, 1.0)
+    assert ring5.lambda_2 == pytest.approx(2 - 2 * np.cos(2 * np.pi / 5)) and ring5.warnings == []
+    assert ring5.k_c_max == pytest.approx(0.724, abs=0.002)
+    assert "stable up to k_c = 0.724" in ring5.describe()
+    assert any("little margin" in w for w in consensus_report(ring, 0.4, 1.0).warnings)
+    assert any("oscillate apart" in w for w in consensus_report(ring, 0.8, 1.0).warnings)
+    # twice as often, twice the gain
+    assert consensus_report(ring, 0.1, 0.5).k_c_max == pytest.approx(2 * ring5.k_c_max, rel=1e-3)
     split = consensus_report(laplacian(4, [(0, 1), (2, 3)]), 0.1, 1.0)
     assert not split.connected and "not connected" in split.describe()
 
