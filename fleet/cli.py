@@ -563,7 +563,10 @@ def cmd_hub(args) -> int:
 
     from .loopback import Hub
 
-    hub = Hub(args.port, args.bind)
+    try:
+        hub = Hub(args.port, args.bind)
+    except OSError as exc:
+        raise MpfError(f"cannot open the hub's UDP port {args.bind}:{args.port}: {exc}") from None
     print(f"hub on udp {args.bind}:{hub.port}", flush=True)
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))

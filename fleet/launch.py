@@ -39,6 +39,18 @@ EPOCH_S = 1_700_000_000.0          # the SITL's SYSTEM_TIME at simulation time 0
 
 
 
+class StartError(MpfError):
+    """A child process of a run that did not start; ``port_taken``: one of its UDP ports was bound by another
+    process between :func:`free_udp_block`'s check and the child's bind (a race no check can close)."""
+
+    def __init__(self, message: str, port_taken: bool = False):
+        super().__init__(message)
+        self.port_taken = port_taken
+
+
+PORT_ATTEMPTS = 3                   # runs started again on a new block of ports when one was taken
+
+
 def free_udp_block(n: int, attempts: int = 200) -> int:
     """The first of ``n`` consecutive UDP ports free on 127.0.0.1 (checked by binding them)."""
     for _ in range(attempts):
@@ -114,7 +126,12 @@ class Fleet:
             if self.procs[name].poll() is not None:
                 break
             time.sleep(0.05)
-        raise MpfError(f"{name} did not start (see {self.out / (name + '.log')})")
+        log = self.out / f"{name}.log"
+        tail = log.read_text().strip().splitlines()[-3:]
+        why = (f"exited with {self.procs[name].returncode}" if self.procs[name].poll() is not None
+               else f"no {text!r} in {timeout_s:g} s")
+        raise StartError(f"{name} did not start: {why} (see {log})" + "".join(f"\n  {ln}" for ln in tail),
+                         port_taken=any("Address already in use" in ln for ln in tail))
 
     def stop(self, names=None, timeout_s: float = 10.0) -> None:
         names = list(self.procs) if names is None else names
@@ -228,21 +245,26 @@ def _start_processes(fl: Fleet, scn: Scenario, fleet_file: Path, base: int, hub:
                         *node_clock, *common, *flags.get(v.id, [])] for v in scn.vehicles}
     sitl_cmd = ["-m", "fleet.cli", "sitl", str(fleet_file), "--port", str(base), *sitl_args, *common,
                 *[f"--event={e}" for e in events]]
-    if lockstep:
-        # the SITL first: it holds simulation time at 0 until every node has said hello
-        fl.start("sitl", sitl_cmd)
-        fl.wait_for_line("sitl", "sysid", count=n + 1)
-    for v in scn.vehicles:
-        fl.start(f"node{v.id}", node_args[v.id])
-    for v in scn.vehicles:
-        fl.wait_for_line(f"node{v.id}", "mpf-outer: vehicle")
-    if not lockstep:
-        # the nodes first (they wait for their autopilots), then the SITL: simulation time 0 is the
-        # mission's start for target and vehicles alike, as in the in-process simulation
-        fl.start("sitl", sitl_cmd)
-        fl.wait_for_line("sitl", "sysid", count=n + 1)
-        for _, _, relay in relays:           # fault windows count from the mission's start
-            relay.restart_clock()
+    try:
+        if lockstep:
+            # the SITL first: it holds simulation time at 0 until every node has said hello
+            fl.start("sitl", sitl_cmd)
+            fl.wait_for_line("sitl", "sysid", count=n + 1)
+        for v in scn.vehicles:
+            fl.start(f"node{v.id}", node_args[v.id])
+        for v in scn.vehicles:
+            fl.wait_for_line(f"node{v.id}", "mpf-outer: vehicle")
+        if not lockstep:
+            # the nodes first (they wait for their autopilots), then the SITL: simulation time 0 is the
+            # mission's start for target and vehicles alike, as in the in-process simulation
+            fl.start("sitl", sitl_cmd)
+            fl.wait_for_line("sitl", "sysid", count=n + 1)
+            for _, _, relay in relays:           # fault windows count from the mission's start
+                relay.restart_clock()
+    except BaseException:
+        for _, _, relay in relays:               # the caller never sees them
+            relay.close()
+        raise
     return node_args, relays
 
 
@@ -349,11 +371,8 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
     for stale in ("clock", "sitl.json", *[f"node{v.id}.json" for v in scn.vehicles]):
         (out / stale).unlink(missing_ok=True)
     n = len(scn.vehicles)
-    base, hub = free_udp_block(n + 1), free_udp_block(1)
     fleet_file = out / "fleet.toml"
     import tomli_w                      # the 'sim' extra
-    fleet_file.write_text(tomli_w.dumps(resolved_fleet(scn, base, hub, duration_s)))
-    build_as_the_processes_will(fleet_file, events)
     fl = Fleet(out)
     relays: list = []
     t_wall0 = time.monotonic()
@@ -363,9 +382,24 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
               "exit_codes": {}, "healthy": False, "problems": []}
     label = f"{scn.name} {'lockstep' if lockstep else 'wall clock'} x{'max' if speedup is None else f'{speedup:g}'}"
     try:
-        node_args, relays = _start_processes(fl, scn, fleet_file, base, hub, lockstep=lockstep, speedup=speedup,
-                                             duration_s=duration_s, faults=faults, events=events,
-                                             node_restarts=node_restarts)
+        for attempt in range(1, PORT_ATTEMPTS + 1):
+            base = free_udp_block(n + 2)     # the vehicles, the target, the hub: one block, no two alike
+            hub = base + n + 1
+            fleet_file.write_text(tomli_w.dumps(resolved_fleet(scn, base, hub, duration_s)))
+            if attempt == 1:
+                build_as_the_processes_will(fleet_file, events)
+            try:
+                node_args, relays = _start_processes(fl, scn, fleet_file, base, hub, lockstep=lockstep,
+                                                     speedup=speedup, duration_s=duration_s, faults=faults,
+                                                     events=events, node_restarts=node_restarts)
+                break
+            except StartError as exc:
+                if not exc.port_taken or attempt == PORT_ATTEMPTS:
+                    raise
+                fl.stop()
+                fl = Fleet(out)
+                if progress:
+                    print(f"a UDP port was taken before the SITL bound it; again on new ports ({exc})", flush=True)
         _watch(fl, scn, _Clock(out, lockstep, speedup), node_args, duration_s, node_restarts, progress, record,
                label)
     finally:
@@ -398,4 +432,4 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
     return record
 
 
-__all__ = ["run_loopback", "resolved_fleet", "free_udp_block", "Fleet", "build_as_the_processes_will"]
+__all__ = ["run_loopback", "resolved_fleet", "free_udp_block", "Fleet", "StartError", "build_as_the_processes_will"]

@@ -277,3 +277,36 @@ def test_a_sped_up_wall_clock_run_whose_nodes_never_stepped_fell_behind(tmp_path
                                                     "late_s": 0.0}))
     _, at_1x = clock_health(tmp_path, {"speedup": 1.0, "vehicles": [1, 2], "wall_s": 240.0})
     assert at_1x == []                      # at 1x, a node that never engaged is its own problem, not the clock's
+
+
+def test_a_port_taken_between_the_check_and_the_bind_starts_the_run_again_on_new_ports(tmp_path, monkeypatch,
+                                                                                       capsys):
+    """A free port is only free until someone binds it: another process can take one of the block the
+    launcher checked before the SITL binds it. The SITL then fails to open it, says which error, and the
+    launcher starts the run again on a new block instead of failing a run the fleet had nothing to do with."""
+    import socket
+
+    from fleet import launch
+    from fleet.scenario import load_scenario
+
+    real, blocks, squatter = launch.free_udp_block, [], socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def racy_block(n, attempts=200):
+        base = real(n, attempts)
+        if not blocks:                    # the first block: its target port is taken once it was checked
+            squatter.bind(("127.0.0.1", base + n - 2))
+        blocks.append(base)
+        return base
+
+    monkeypatch.setattr(launch, "free_udp_block", racy_block)
+    try:
+        rec = launch.run_loopback(load_scenario("paper-dob3"), tmp_path / "run", speedup=None, duration_s=20.0)
+    finally:
+        squatter.close()
+    out = capsys.readouterr().out
+    assert len(blocks) == 2, out
+    assert "a UDP port was taken before the SITL bound it; again on new ports" in out
+    assert "Address already in use" in out
+    assert rec["healthy"], rec["problems"]
+    assert f"127.0.0.1:{blocks[1]}" in (tmp_path / "run" / "sitl.log").read_text()
+    assert _ours(str(tmp_path)) == []
