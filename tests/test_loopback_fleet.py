@@ -55,7 +55,8 @@ def _read(path):
 
 
 def test_three_nodes_over_the_hub_converge_and_agree(tmp_path):
-    base, hub = free_udp_block(4), free_udp_block(1)
+    base = free_udp_block(5)         # the vehicles, the target, the hub: one block, no two alike
+    hub = base + 4
     fleet = _fleet_file(tmp_path, base, hub)
     logs = tmp_path / "logs"
     with Procs() as procs:
