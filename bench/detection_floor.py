@@ -19,7 +19,8 @@ manoeuvre PSDs throughout: worse than the IMM (MPF p95 1.8 m against 1.2), not a
 still be given with ``--scenarios``.
 
 Printed per scenario and mode: medians over the seeds of the worst vehicle's MPF error p95 and
-max and of the path-variable disagreement p95 (m), as ``fleet.metrics`` computes them.
+max, of the path-variable disagreement p95 (m), and of the largest speed-command total variation
+(m/s^2) and limit-to-limit switches a minute of any vehicle, as ``fleet.metrics`` computes them.
 """
 
 from __future__ import annotations
@@ -58,8 +59,9 @@ def truth(sc):
     return np.arange(n) * TRUTH_DT_S, pos, yaw, vel, rate
 
 
-def run(sc, mode: str) -> tuple[float, float, float]:
-    """(worst vehicle's MPF error p95, its max, the path-variable disagreement p95) of one run."""
+def run(sc, mode: str) -> tuple[float, ...]:
+    """(worst vehicle's MPF error p95, its max, the path-variable disagreement p95, the largest speed
+    command total variation and limit-to-limit switches per minute) of one run."""
     default = sim.TargetEstimator
     if mode == "told":
         tr = truth(sc)
@@ -70,7 +72,8 @@ def run(sc, mode: str) -> tuple[float, float, float]:
         sim.TargetEstimator = default
     vs = m["vehicles"].values()
     return (max(v["mpf_error_p95_m"] for v in vs), max(v["mpf_error_max_m"] for v in vs),
-            m["gamma_disagreement_p95_m"])
+            m["gamma_disagreement_p95_m"], max(v["speed_cmd_total_variation_ms2"] for v in vs),
+            max(v["limit_switches_per_min"] for v in vs))
 
 
 def main(argv=None) -> int:
@@ -78,14 +81,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5, help="seeds 1..N (default 5)")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     args = ap.parse_args(argv)
-    print(f"medians over seeds 1-{args.seeds}; worst vehicle's MPF error p95 / max, path-variable disagreement p95")
-    print(f"{'scenario':<24}{'mode':<10}{'p95 m':>7}{'max m':>7}{'disagr m':>9}   per seed p95")
+    print(f"medians over seeds 1-{args.seeds}; worst vehicle's MPF error p95 / max, path-variable disagreement "
+          f"p95; largest speed-command total variation and limit-to-limit switches a minute")
+    print(f"{'scenario':<24}{'mode':<10}{'p95 m':>7}{'max m':>7}{'disagr m':>9}{'TV m/s2':>9}{'sw/min':>7}"
+          f"   per seed p95")
     for name in args.scenarios.split(","):
         t0 = time.monotonic()
         for mode in MODES:
             rows = [run(load_scenario(name).with_overrides(seed=s), mode) for s in range(1, args.seeds + 1)]
-            med = [statistics.median(r[i] for r in rows) for i in range(3)]
-            print(f"{name:<24}{mode:<10}{med[0]:>7.2f}{med[1]:>7.2f}{med[2]:>9.2f}   "
+            med = [statistics.median(r[i] for r in rows) for i in range(5)]
+            print(f"{name:<24}{mode:<10}{med[0]:>7.2f}{med[1]:>7.2f}{med[2]:>9.2f}{med[3]:>9.3f}{med[4]:>7.2f}   "
                   f"{' '.join(f'{r[0]:.2f}' for r in rows)}", flush=True)
         print(f"  ({time.monotonic() - t0:.0f} s)", flush=True)
     return 0
