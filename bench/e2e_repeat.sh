@@ -2,27 +2,35 @@
 # The end-to-end tests, RUNS times in a row from a fresh clone of this repository's HEAD, optionally
 # with a CPU-bound process beside them (issue 15: "ten runs in a row, with and without a CPU hog").
 #
-#   bash bench/e2e_repeat.sh [RUNS] [--hog]      (default 10 runs, no hog)
+#   bash bench/e2e_repeat.sh [RUNS] [--hog] [TEST ...]      (default 10 runs, no hog)
 #
-# Each run is `python3 -m pytest` over every test file that starts processes (SITL, hub, nodes,
-# launcher), in a new random order; a line per run goes to the terminal and to
-# bench/results/e2e-repeat[-hog].txt, ending with the count of runs that passed (the first run's
-# log, with its slowest tests and its skips, and every failing run's beside it). The clone is
+# Each run is `python3 -m pytest` over every test that starts processes (SITL, hub, nodes,
+# launcher: 12 files and the fault matrix's MAVLink test), or over the TESTs given (pytest node
+# ids, "tests/test_faults.py::test_..."), in a new random order; a line per run goes to the
+# terminal and to bench/results/e2e-repeat[-NAME][-hog].txt (NAME: the first TEST's file, when
+# TESTs are given), ending with the count of runs that passed (the first run's log, with its
+# slowest tests and its skips, and every failing run's beside it). The clone is
 # installed into its own virtual environment (with the system's packages, so nothing is
 # downloaded) so that the installed `mpf_outer` is the clone's, not this checkout's.
 set -euo pipefail
 runs=10
 hog=0
+tests=()
 for a in "$@"; do
     case "$a" in
         --hog) hog=1 ;;
-        ''|*[!0-9]*) echo "usage: bash bench/e2e_repeat.sh [RUNS] [--hog]" >&2; exit 2 ;;
+        tests/*) tests+=("$a") ;;
+        ''|*[!0-9]*) echo "usage: bash bench/e2e_repeat.sh [RUNS] [--hog] [tests/FILE.py[::TEST] ...]" >&2; exit 2 ;;
         *) runs="$a" ;;
     esac
 done
 here="$(cd "$(dirname "$0")/.." && pwd)"
 suffix=""
-[ "$hog" = 1 ] && suffix="-hog"
+if [ "${#tests[@]}" -gt 0 ]; then
+    first="${tests[0]%%::*}"
+    suffix="-$(basename "$first" .py)"
+fi
+[ "$hog" = 1 ] && suffix="$suffix-hog"
 out="$here/bench/results/e2e-repeat$suffix.txt"
 work="$(mktemp -d /tmp/mpf-e2e-XXXXXX)"
 hog_pid=""
@@ -45,7 +53,9 @@ export PATH="$work/venv/bin:$PATH"
 cd "$work/clone"
 files=(tests/test_fleet_run.py tests/test_loopback_fleet.py tests/test_loopback_node.py tests/test_lockstep.py
        tests/test_netns.py tests/test_n2k_fleet.py tests/test_sitl_clients.py tests/test_procs.py
-       tests/test_fleet_nodes.py tests/test_sitl_wire.py tests/test_latency.py tests/test_nmea2000.py)
+       tests/test_fleet_nodes.py tests/test_sitl_wire.py tests/test_latency.py tests/test_nmea2000.py
+       tests/test_faults.py::test_three_rows_of_the_fault_matrix_over_mavlink)
+[ "${#tests[@]}" -gt 0 ] && files=("${tests[@]}")
 if [ "$hog" = 1 ]; then
     python3 -c "while True: pass" &
     hog_pid=$!
