@@ -268,6 +268,35 @@ def _start_processes(fl: Fleet, scn: Scenario, fleet_file: Path, base: int, hub:
     return node_args, relays
 
 
+def _start_on_free_ports(scn: Scenario, out: Path, duration_s: float, events, progress: bool,
+                         **start) -> tuple[Fleet, dict, list]:
+    """``out/fleet.toml`` on a block of free ports, checked once as the processes will build it, and the
+    processes started on it (:func:`_start_processes` with ``start``); started again on a new block when
+    a port was taken between the check and the bind. Returns the fleet, the nodes' command lines and the
+    relays; a fleet that did not start is stopped before its error goes on."""
+    import tomli_w                      # the 'sim' extra
+
+    n, fleet_file = len(scn.vehicles), out / "fleet.toml"
+    for attempt in range(1, PORT_ATTEMPTS + 1):
+        base = free_udp_block(n + 2)     # the vehicles, the target, the hub: one block, no two alike
+        hub = base + n + 1
+        fleet_file.write_text(tomli_w.dumps(resolved_fleet(scn, base, hub, duration_s)))
+        if attempt == 1:
+            build_as_the_processes_will(fleet_file, events)
+        fl = Fleet(out)
+        try:
+            node_args, relays = _start_processes(fl, scn, fleet_file, base, hub, duration_s=duration_s,
+                                                 events=events, **start)
+            return fl, node_args, relays
+        except BaseException as exc:
+            fl.stop()
+            if not (isinstance(exc, StartError) and exc.port_taken) or attempt == PORT_ATTEMPTS:
+                raise
+            if progress:
+                print(f"a UDP port was taken before the SITL bound it; again on new ports ({exc})", flush=True)
+    raise AssertionError("unreachable")
+
+
 def build_as_the_processes_will(fleet_file: Path, events=()) -> None:
     """What the SITL and every node will build from ``fleet_file`` (and the SITL from ``events``), built
     here first: a file a MAVLink run cannot take (no ``[origin]``, an ``external`` target, ``dim = 3``) or
@@ -370,11 +399,7 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("clock", "sitl.json", *[f"node{v.id}.json" for v in scn.vehicles]):
         (out / stale).unlink(missing_ok=True)
-    n = len(scn.vehicles)
-    fleet_file = out / "fleet.toml"
-    import tomli_w                      # the 'sim' extra
-    fl = Fleet(out)
-    relays: list = []
+    fl, relays = Fleet(out), []
     t_wall0 = time.monotonic()
     record = {"scenario": scn.name, "clock": "lockstep" if lockstep else "wall",
               "speedup": "max" if speedup is None else speedup, "duration_s": duration_s, "epoch_s": EPOCH_S,
@@ -382,24 +407,8 @@ def run_loopback(scn: Scenario, out_dir, *, speedup, duration_s: float, progress
               "exit_codes": {}, "healthy": False, "problems": []}
     label = f"{scn.name} {'lockstep' if lockstep else 'wall clock'} x{'max' if speedup is None else f'{speedup:g}'}"
     try:
-        for attempt in range(1, PORT_ATTEMPTS + 1):
-            base = free_udp_block(n + 2)     # the vehicles, the target, the hub: one block, no two alike
-            hub = base + n + 1
-            fleet_file.write_text(tomli_w.dumps(resolved_fleet(scn, base, hub, duration_s)))
-            if attempt == 1:
-                build_as_the_processes_will(fleet_file, events)
-            try:
-                node_args, relays = _start_processes(fl, scn, fleet_file, base, hub, lockstep=lockstep,
-                                                     speedup=speedup, duration_s=duration_s, faults=faults,
-                                                     events=events, node_restarts=node_restarts)
-                break
-            except StartError as exc:
-                if not exc.port_taken or attempt == PORT_ATTEMPTS:
-                    raise
-                fl.stop()
-                fl = Fleet(out)
-                if progress:
-                    print(f"a UDP port was taken before the SITL bound it; again on new ports ({exc})", flush=True)
+        fl, node_args, relays = _start_on_free_ports(scn, out, duration_s, events, progress, lockstep=lockstep,
+                                                     speedup=speedup, faults=faults, node_restarts=node_restarts)
         _watch(fl, scn, _Clock(out, lockstep, speedup), node_args, duration_s, node_restarts, progress, record,
                label)
     finally:
