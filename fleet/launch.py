@@ -194,6 +194,15 @@ def replace_seed(f, seed: int):
     return replace(f, seed=seed)
 
 
+# How far past the mission's end (simulation seconds) the launcher lets a run go before stopping it. A
+# lockstep SITL publishes tick k only once every node has acked tick k-1, so when the clock reads
+# duration + END_MARGIN_S every node has stepped and logged each tick the metrics read (up to the duration
+# plus half of fleet.report's grid). Stopped at the duration itself, a node that had not yet stepped the
+# mission's last tick when the stop came had a shorter log than in another run of the same seed, and the
+# metrics' window (and setpoint count) differed with it: the one way a lockstep run depended on the machine.
+END_MARGIN_S = 0.5
+
+
 class _Clock:
     """The run's simulation time as the launcher sees it: a lockstep SITL's clock file, or the wall clock."""
 
@@ -342,7 +351,7 @@ def _watch(fl: Fleet, scn: Scenario, clock: _Clock, node_args: dict, duration_s:
     clock.start()
     while True:
         t, holding = clock.now()
-        if t >= duration_s:
+        if t >= duration_s + END_MARGIN_S:
             break
         # under lockstep the SITL holds at the kill's instant (2) until told the node is dead (SIGUSR1)
         while kills and kills[0][0] <= t and (not clock.lockstep or holding == 2):

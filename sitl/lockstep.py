@@ -31,7 +31,9 @@ receiving socket when ``sendto`` returns (Linux delivers loopback traffic in
 the sender's call), so what a node sent before its ack, on any link, is there
 when the ack is read, and what the SITL sent before a clock is there when the
 node reads it. A kernel that deferred loopback delivery under load could move
-a message by a tick; the determinism test would see it.
+a message by a tick; the determinism test would see it, and
+``bench/loopback_order.py`` measures the assumption on a machine (here: no
+datagram out of order in 10^6 rounds beside a CPU hog and a loopback flood).
 
 ``speedup`` is a ceiling (ticks are not started before their wall-clock
 instant at that speed-up); None runs as fast as the nodes answer. Time holds

@@ -16,8 +16,9 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from fleet.report import GRID_S
 from mpf_outer import lockstep as ls
-from sitl.lockstep import LockstepHub, LockstepServer, read_clock
+from sitl.lockstep import DEFAULT_DT_S, LockstepHub, LockstepServer, read_clock
 from sitl.network import Faults
 from sitl.params import Params
 from sitl.rover import RoverVehicle
@@ -214,9 +215,43 @@ def test_the_same_seed_gives_the_same_run_at_any_speed_and_load(tmp_path):
     assert ra["speedup_reached"] > rb["speedup_reached"] and rb["speedup_reached"] <= 3.05
     assert _sitl_dir_metrics(a) == _sitl_dir_metrics(b)
     for vid in (1, 2, 3):                        # row by row, over the mission (the stop is the wall clock's)
-        rows = [[ln for ln in (d / f"node{vid}.csv").read_text().splitlines()
-                 if ln[0].isalpha() or float(ln.split(",")[0]) <= 60.0] for d in (a, b)]
+        logs = [(d / f"node{vid}.csv").read_text().splitlines() for d in (a, b)]
+        # each node stepped past the window the metrics read (duration + half their grid) before the stop
+        assert all(float(log[-1].split(",")[0]) >= 60.0 + 0.5 * GRID_S for log in logs)
+        rows = [[ln for ln in log if ln[0].isalpha() or float(ln.split(",")[0]) <= 60.0] for log in logs]
         assert rows[0] == rows[1] and len(rows[0]) > 500
+
+
+def test_the_launcher_stops_a_run_only_once_every_node_has_stepped_past_the_window_the_metrics_read(monkeypatch):
+    """The one place a lockstep run met the machine's timing was its end: stopped when the clock read the
+    duration, a node still on the mission's last tick logged one row fewer than in another run of the same
+    seed, and the metrics' window (and setpoint count) moved with it. The SITL publishes tick k only once every
+    node has acked k-1, so the clock must read past the window by a tick before the launcher stops."""
+    from types import SimpleNamespace
+
+    from fleet import launch
+
+    readings = iter([(59.9, 0), (60.0, 0), (60.0 + 0.5 * GRID_S, 0), (60.3, 0), (61.0, 0), (70.0, 0)])
+    seen = []
+
+    class Clock:
+        lockstep = True
+
+        def start(self):
+            pass
+
+        def now(self):
+            seen.append(next(readings))
+            return seen[-1]
+
+    alive = SimpleNamespace(poll=lambda: None)
+    fl = SimpleNamespace(procs={"node1": alive, "sitl": alive})
+    scn = SimpleNamespace(vehicles=[SimpleNamespace(id=1)])
+    record = {"problems": []}
+    monkeypatch.setattr(launch.time, "sleep", lambda s: None)
+    launch._watch(fl, scn, Clock(), {}, 60.0, (), False, record, "test")
+    t_stop = seen[-1][0]
+    assert t_stop >= 60.0 + 0.5 * GRID_S + 2 * DEFAULT_DT_S and t_stop < 70.0 and record["problems"] == []
 
 
 def test_a_stray_ack_is_no_node_and_a_planned_stop_holds_time_at_its_instant(lockstep_sitl, tmp_path):
