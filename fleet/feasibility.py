@@ -49,10 +49,10 @@ def feasibility(sc) -> list[FeasibilityReport]:
     out = []
     for v in sc.vehicles:
         lim = v.controller.limits
-        formation = ([u.path for u in sc.vehicles] if v.controller.rotation_correction == "formation"
-                     else None)
+        rc = v.controller.rotation_correction
+        formation = [u.path for u in sc.vehicles] if rc in ("formation", "feasible") else None
         out.append(path_demand(v.path, v.controller.vd_ms, t, vb, w, cur, lim.speed_max_ms, lim.rate_max_rads,
-                               vehicle_id=v.id, formation_paths=formation))
+                               vehicle_id=v.id, formation_paths=formation, feasible=rc == "feasible"))
     return out
 
 

@@ -26,7 +26,9 @@ turn_exit_ms          0.1                   ours: hysteresis of the turning mano
 turn_flip_m           1.0                   ours: the turn direction reverses only when the point
                                             is more than 1 m on the other side (no left-right chatter)
 rotation_correction   "vehicle"             paper (23) on the vehicle's own path; "formation" (ours):
-                                            (22) solved over the formation's paths, one value for all
+                                            (22) solved over the formation's paths, one value for all;
+                                            "feasible" (ours): the formation's, then gamma_dot held to
+                                            what the vehicle can follow (coordination docstring)
 ====================  ====================  ====================================================
 """
 
@@ -129,7 +131,7 @@ class Limits:
                 raise ConfigError(f"limits.{name}: must be >= 0, got {getattr(self, name)}")
 
 
-ROTATION_CORRECTIONS = ("vehicle", "formation")
+ROTATION_CORRECTIONS = ("vehicle", "formation", "feasible")
 
 
 @dataclass(frozen=True)
@@ -164,7 +166,9 @@ class ControllerConfig:
     # The rotation correction g_w in (7): "vehicle" is the paper's (23), the least-squares solution
     # of (22) on this vehicle's own path; "formation" (ours, coordination.formation_rotation_correction)
     # solves (22) over every path of the formation at once, so that all vehicles get the same g_w
-    # and the consensus (24) is not fought by it on paths that are not circles round the target.
+    # and the consensus (24) is not fought by it on paths that are not circles round the target;
+    # "feasible" (ours) takes the formation's and then projects gamma_dot onto the rates at which the
+    # virtual point moves through the water within speed_max (coordination.feasible_rate_interval).
     rotation_correction: str = "vehicle"
 
     def __post_init__(self):

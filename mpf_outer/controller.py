@@ -37,7 +37,7 @@ from . import coordination as coord
 from . import law
 from .config import ControllerConfig
 from .errors import ConfigError
-from .geometry import rotation
+from .geometry import rotation, skew
 from .observer import DisturbanceObserver
 from .paths import Path
 
@@ -118,18 +118,19 @@ class CmpfController:
     def __init__(self, config: ControllerConfig, path: Path, gamma0: float = 0.0, vehicle_id=None,
                  *, generic: bool = False, formation_paths=None):
         """``formation_paths``: every path of the formation, this vehicle's among them, which
-        ``rotation_correction = "formation"`` needs (the fleet file's; ignored otherwise)."""
+        ``rotation_correction = "formation"`` and ``"feasible"`` need (the fleet file's; ignored otherwise)."""
         if path.dim != config.dim:
             raise ValueError(f"path is {path.dim}D but controller.dim = {config.dim}")
         self._formation_paths = None
-        if config.rotation_correction == "formation":
+        self._feasible = config.rotation_correction == "feasible"
+        if config.rotation_correction in ("formation", "feasible"):
             paths = tuple(formation_paths or ())
             if not paths:
-                raise ConfigError("controller.rotation_correction = 'formation' needs the formation's paths "
-                                  "(every vehicle's, from the fleet file)")
+                raise ConfigError(f"controller.rotation_correction = {config.rotation_correction!r} needs the "
+                                  f"formation's paths (every vehicle's, from the fleet file)")
             if any(p.dim != path.dim for p in paths):
-                raise ConfigError("controller.rotation_correction = 'formation': the formation's paths are "
-                                  "not all of this vehicle's dimension")
+                raise ConfigError(f"controller.rotation_correction = {config.rotation_correction!r}: the "
+                                  f"formation's paths are not all of this vehicle's dimension")
             self._formation_paths = paths
         self.config = config
         self.path = path
@@ -252,6 +253,12 @@ class CmpfController:
                else coord.formation_rotation_correction(self._formation_paths, self.gamma, w_t))
         v_r = coord.consensus(self.gamma, self.neighbours.estimates(t).values(), cfg.k_c, self._period)
         gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
+        if self._feasible:
+            d_v = self.observer.d_v_ned_ms if self.observer is not None else np.zeros(n)
+            lo, hi = coord.feasible_rate_interval(v_t + R_t @ (skew(w_t) @ p_path) - d_v, R_t @ grad,
+                                                  cfg.limits.speed_max_ms)
+            projected = min(max(gamma_dot, lo), hi)
+            g_w, gamma_dot = g_w + projected - gamma_dot, projected
 
         # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).
         ff = law.feedforward(R, R_t, v_t, w_t, p_path, grad, gamma_dot)
@@ -321,6 +328,15 @@ class CmpfController:
                else coord.planar_formation_rotation_correction(self._formation_paths, self.gamma, w_t))
         v_r = coord.consensus(self.gamma, self.neighbours.gammas(t), k_c, self._period)
         gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
+        if self._feasible:                 # coord.feasible_rate_interval, on floats
+            dvn, dve = obs.d_v if obs is not None else (0.0, 0.0)
+            an = v_tn - w_t * (st * ppx + ct * ppy) - dvn      # v_t + R_t S(w_t) p - d_v
+            ae = v_te + w_t * (ct * ppx - st * ppy) - dve
+            bn, be = ct * gx - st * gy, st * gx + ct * gy        # R_t grad p
+            lo, hi = coord.planar_feasible_rate_interval(an * bn + ae * be, bn * bn + be * be, an * an + ae * ae,
+                                                         self.config.limits.speed_max_ms)
+            projected = min(max(gamma_dot, lo), hi)
+            g_w, gamma_dot = g_w + projected - gamma_dot, projected
         # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).
         ffx, ffy = law.planar_feedforward(c, s, ct, st, v_tn, v_te, w_t, ppx, ppy, gx, gy, gamma_dot)
         wx, wy = law.planar_sliding_term(ex, ey, rho_ms, eps_w_m)

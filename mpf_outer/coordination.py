@@ -14,6 +14,22 @@ pulling on the consensus instead of pulling towards a stale value.
 With ``rotation_correction = "formation"`` (ours, :func:`formation_rotation_correction`) every
 vehicle takes one g_w, (22) solved over the whole formation's paths, in place of its own (23).
 
+With ``rotation_correction = "feasible"`` (ours) every vehicle takes the formation's g_w, and
+then projects its ``gamma_dot`` onto the rates at which its virtual point moves through the water
+no faster than the vehicle can (:func:`feasible_rate_interval`). Where the formation's one rate is
+feasible for everyone nothing changes, and the vehicles keep one rate through the target's turns
+(no consensus fought by per-vehicle g_w); where it is not, each vehicle departs from it only as
+far as it must, and the difference is carried in its g_w so that (6)-(7) still add up. What is
+kept of the paper: Theorems 1-2 hold for any bounded, continuous ``gamma_dot`` fed forward into
+(10)/(17) (the path-following error dynamics do not depend on how ``gamma`` moves), and the
+projection is bounded and continuous in its arguments (the interval shrinks continuously to one
+point when the target's motion and the current alone ask too much). Theorem 3's consensus holds
+while no vehicle's projection is active; while one is, the consensus error dynamics have a
+bounded input (the projection's correction), so the disagreement stays bounded by that input over
+the consensus rate and returns exponentially once the projection lets go. That a formation must
+part where the sea makes one common rate infeasible is the price of keeping every vehicle on its
+path, rather than leaving one behind (the paper's law then saturates and its error grows).
+
 With ``adaptive_speed`` (ours, :class:`ReferenceSpeed`) the formation's ``v_d`` in (6) becomes
 a fleet-wide reference speed ``v_ref(t) <= v_d``, the progress of the vehicle held back most,
 so that a vehicle the sea saturates is not left behind.
@@ -122,6 +138,32 @@ def planar_formation_rotation_correction(paths, gamma: float, w_t: float) -> flo
         num += gy * px - gx * py
         den += gx * gx + gy * gy
     return -w_t * num / den
+
+
+def feasible_rate_interval(a, b, speed_max_ms: float) -> tuple[float, float]:
+    """The path-variable rates the vehicle can follow within its speed (ours, ``rotation_correction =
+    "feasible"``).
+
+    The virtual point moves through the water at ``a + b gamma_dot``, with ``a = v_t + R_t S(w_t) p -
+    d_v`` (the target's motion at the point, less the current the observer estimates: zero without
+    one) and ``b = R_t grad p``. Returns ``(lo, hi)``, the rates at which ``|a + b gamma_dot| <=
+    speed_max_ms``: the roots of ``|b|^2 s^2 + 2 (a . b) s + |a|^2 - u^2 = 0``. When no rate keeps the
+    point that slow (the target's motion and the current alone ask more) it is ``(s0, s0)``, the rate
+    that asks least, ``s0 = -(a . b) / |b|^2``: the interval shrinks to it continuously as the
+    discriminant goes to zero, so the projection onto it never jumps.
+    """
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return planar_feasible_rate_interval(float(a @ b), float(b @ b), float(a @ a), speed_max_ms)
+
+
+def planar_feasible_rate_interval(ab: float, bb: float, aa: float, speed_max_ms: float) -> tuple[float, float]:
+    """:func:`feasible_rate_interval` from the products ``a . b``, ``|b|^2`` and ``|a|^2`` (on floats)."""
+    s0 = -ab / bb
+    disc = ab * ab - bb * (aa - speed_max_ms * speed_max_ms)
+    if disc <= 0.0:
+        return s0, s0
+    half = math.sqrt(disc) / bb
+    return s0 - half, s0 + half
 
 
 def consensus(gamma: float, neighbour_gammas, k_c: float, period: float | None = None) -> float:

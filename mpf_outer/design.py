@@ -243,8 +243,8 @@ class FeasibilityReport:
     path_kind: str = "path"
 
     @property
-    def speed_ok(self) -> bool:
-        return self.speed_needed_ms <= self.speed_max_ms
+    def speed_ok(self) -> bool:          # (a projected gamma_dot lands on the limit, to rounding)
+        return self.speed_needed_ms <= self.speed_max_ms * (1.0 + 1e-9)
 
     @property
     def rate_ok(self) -> bool:
@@ -274,7 +274,7 @@ STEERAGE_SPEED_MS = 0.3
 
 def path_demand(path, vd_ms: float, t_s, target_vel_body_ms, target_rate_rads, current_ms: float,
                 speed_max_ms: float, rate_max_rads: float, vehicle_id=None, samples: int = 360,
-                formation_paths=None) -> FeasibilityReport:
+                formation_paths=None, feasible: bool = False) -> FeasibilityReport:
     """What following ``path`` (planar, in the target's frame) asks of a vehicle at steady state.
 
     For each of ``samples`` points of the path and each instant of the target's motion (its
@@ -288,8 +288,11 @@ def path_demand(path, vd_ms: float, t_s, target_vel_body_ms, target_rate_rads, c
     where the point moves at ``STEERAGE_SPEED_MS`` or more (slower, it can turn round instead).
     With ``formation_paths`` (``rotation_correction = "formation"``) ``g_w`` is the formation's
     one value (:func:`mpf_outer.coordination.formation_rotation_correction`) at each ``gamma``
-    instead of (23) on this path. Returns the worst of each over the path and the motion,
-    against the limits."""
+    instead of (23) on this path; with ``feasible`` (``rotation_correction = "feasible"``) that
+    ``gamma_dot`` is then projected, as the controller projects it, onto the rates that keep
+    ``|v_g| + |d_v|`` within ``speed_max_ms`` (:func:`mpf_outer.coordination.feasible_rate_interval`),
+    so what is left above the limit is what no progress along the path avoids. Returns the worst of
+    each over the path and the motion, against the limits."""
     g = np.linspace(*path.gamma_span_m, samples, endpoint=not path.closed)
     P = np.empty((samples, 2))
     Gr = np.empty((samples, 2))
@@ -307,6 +310,13 @@ def path_demand(path, vd_ms: float, t_s, target_vel_body_ms, target_rate_rads, c
         m = -np.array([coord.planar_formation_rotation_correction(formation_paths, float(gi), 1.0) for gi in g])
     g_w = -w[:, None] * m[None, :]                                                 # (K, G)
     gdot = vd_ms + g_w
+    if feasible:
+        a = vb[:, None, :] + w[:, None, None] * Sp[None]                             # v_g at gamma_dot = 0
+        ab = np.einsum("kgi,gi->kg", a, Gr)
+        u = max(float(speed_max_ms) - float(current_ms), 0.0)
+        s0 = -ab / gg[None, :]
+        half = np.sqrt(np.maximum(ab * ab - gg[None, :] * (np.einsum("kgi,kgi->kg", a, a) - u * u), 0.0)) / gg[None, :]
+        gdot = np.clip(gdot, s0 - half, s0 + half)
     vg = vb[:, None, :] + w[:, None, None] * Sp[None] + Gr[None] * gdot[:, :, None]  # (K, G, 2)
     speed = np.linalg.norm(vg, axis=2) + float(current_ms)
     theta = np.unwrap(np.arctan2(vg[..., 1], vg[..., 0]), axis=1)

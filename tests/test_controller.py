@@ -294,6 +294,27 @@ def test_the_formation_rotation_correction_runs_the_same_in_the_planar_and_gener
     assert abs(so.g_w - coord.formation_rotation_correction(paths, own.gamma, 0.03)) > 0.05
 
 
+def test_the_feasible_progress_runs_the_same_in_the_planar_and_generic_steps():
+    """rotation_correction = "feasible" (a target fast enough that the projection acts on some steps,
+    with the observer's current estimate in it): both steps give the same gamma_dot, g_w and setpoints."""
+    paths = [Ellipse(semi_major_m=40.0, semi_minor_m=15.0), Circle(radius_m=10.0), Circle(radius_m=25.0)]
+    cfg = ControllerConfig(rotation_correction="feasible", observer=True)
+    a = CmpfController(cfg, paths[0], gamma0=3.0, formation_paths=paths)
+    b = CmpfController(cfg, paths[0], gamma0=3.0, generic=True, formation_paths=paths)
+    pos, yaw = np.array([10.0, -20.0]), 0.4
+    tgt = TargetInput(np.zeros(2), 0.2, np.array([1.1, 0.3]), 0.03)
+    projected = 0
+    for k in range(200):
+        t = 0.1 * k
+        sa, sb = (c.step(t, pos, rot2(yaw), tgt) for c in (a, b))
+        assert sa.gamma_dot == pytest.approx(sb.gamma_dot, rel=1e-9, abs=1e-12)
+        assert sa.g_w == pytest.approx(sb.g_w, rel=1e-9, abs=1e-12)
+        assert sa.speed_ms == pytest.approx(sb.speed_ms, rel=1e-9, abs=1e-12)
+        projected += abs(sa.g_w - coord.formation_rotation_correction(paths, a.gamma, 0.03)) > 1e-6
+        pos, yaw = step2(pos, yaw, sa.speed_ms, sa.yaw_rate_rads, 0.1, (0.1, 0.05), 0.0)
+    assert 0 < projected < 200
+
+
 def test_the_formation_rotation_correction_needs_the_formation_and_a_known_name():
     with pytest.raises(ConfigError, match="rotation_correction = 'formation' needs the formation's paths"):
         CmpfController(ControllerConfig(rotation_correction="formation"), Circle(radius_m=25.0))

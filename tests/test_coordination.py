@@ -77,6 +77,42 @@ def test_formation_rotation_correction_is_the_least_squares_solution_of_22_over_
         assert min(own) < g_f < max(own)
 
 
+def test_the_feasible_rate_interval_worked_by_hand():
+    """|a + b s| <= u. Still water and a still target (a = 0), a unit gradient: s in [-u, u]. The
+    target making 1 m/s along the path's tangent: [-u - 1, u - 1]. Across it at 2 m/s, more than u
+    = 1.7: no rate is enough, and the one that asks least is s = 0 (the point moves at 2 m/s). A
+    gradient of length 2: the rates halve."""
+    assert coord.feasible_rate_interval([0.0, 0.0], [1.0, 0.0], 1.7) == pytest.approx((-1.7, 1.7))
+    assert coord.feasible_rate_interval([1.0, 0.0], [1.0, 0.0], 1.7) == pytest.approx((-2.7, 0.7))
+    assert coord.feasible_rate_interval([0.0, 2.0], [1.0, 0.0], 1.7) == pytest.approx((0.0, 0.0))
+    assert coord.feasible_rate_interval([1.0, 0.0], [2.0, 0.0], 1.7) == pytest.approx((-1.35, 0.35))
+    # in 3-D: a . b = 0.76, |b| = 1, |a|^2 = 1.13, so s = -0.76 -+ sqrt(0.76^2 + 1.7^2 - 1.13)
+    half = math.sqrt(0.76 ** 2 + 1.7 ** 2 - 1.13)
+    assert coord.feasible_rate_interval([0.3, 1.0, 0.2], [0.0, 0.6, 0.8], 1.7) == pytest.approx(
+        (-0.76 - half, -0.76 + half))
+
+
+def test_the_feasible_rate_interval_bounds_the_speed_and_shrinks_continuously_to_the_least_demand():
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        a, b, u = rng.normal(0.0, 1.0, 2), rng.normal(0.0, 1.0, 2), rng.uniform(0.5, 2.0)
+        lo, hi = coord.feasible_rate_interval(a, b, u)
+        assert (lo, hi) == pytest.approx(coord.planar_feasible_rate_interval(a @ b, b @ b, a @ a, u), rel=1e-12)
+        least = float(np.linalg.norm(a + b * (-(a @ b) / (b @ b))))    # the point's least speed, at s0
+        if least < u:
+            for s in np.linspace(lo, hi, 7):
+                assert np.linalg.norm(a + b * s) <= u * (1 + 1e-9)
+            for s in (lo - 1e-3, hi + 1e-3):
+                assert np.linalg.norm(a + b * s) > u
+        else:
+            assert lo == hi == pytest.approx(-(a @ b) / (b @ b))
+    # as the limit comes down to the least speed (here 1.0, at s0 = 0) the interval closes onto s0
+    widths = [hi - lo for lo, hi in (coord.feasible_rate_interval([0.0, 1.0], [1.0, 0.0], u)
+                                     for u in (1.1, 1.01, 1.0001))]
+    assert widths[0] > widths[1] > widths[2] > 0.0 and widths[2] < 0.03
+    assert coord.feasible_rate_interval([0.0, 1.0], [1.0, 0.0], 0.999) == (0.0, 0.0)
+
+
 def test_error_correction_is_the_gradient_of_v_and_saturates():
     path = Circle(radius_m=25.0)
     R, R_t = rot2(0.3), rot2(-0.2)

@@ -156,6 +156,25 @@ def test_path_demand_with_the_formation_rotation_correction_worked_by_hand():
         assert rep.rate_needed_rads == pytest.approx(rate, rel=1e-3)
 
 
+def test_path_demand_with_the_feasible_progress_worked_by_hand():
+    """The hand case above (1.75 m/s asked of a 1.7 m/s vehicle where the circle runs with the
+    target), with rotation_correction = "feasible": there gamma_dot is held to what keeps the point
+    within 1.7 - 0.25 = 1.45 m/s over ground, 0.95 m/s instead of 1.0, and nothing is asked above the
+    limit. A target making 1.6 m/s with that current asks 1.85 m/s where the circle crosses its
+    course, whatever the progress: that is left in the report."""
+    from mpf_outer.design import path_demand
+    from mpf_outer.paths import Circle
+
+    t, still = np.arange(0.0, 10.0), np.zeros(10)
+    circle = Circle(radius_m=25.0)
+    rep = path_demand(circle, 1.0, t, np.tile([0.5, 0.0], (10, 1)), still, 0.25, 1.7, 1.0, samples=3600,
+                      formation_paths=[circle], feasible=True)
+    assert rep.speed_needed_ms == pytest.approx(1.7, abs=1e-9) and rep.speed_ok
+    fast = path_demand(circle, 1.0, t, np.tile([1.6, 0.0], (10, 1)), still, 0.25, 1.7, 1.0, samples=3600,
+                       formation_paths=[circle], feasible=True)
+    assert fast.speed_needed_ms == pytest.approx(1.85, abs=1e-4) and not fast.speed_ok
+
+
 def test_mpf_fleet_sim_says_before_it_runs_which_vehicle_the_mission_saturates(capsys):
     """paper-dob3: vd 1.0 round a 0.5 m/s target in a 0.25 m/s current asks 1.75 m/s of a 1.7 m/s
     LAUV where its circle runs with the target (the 4-6 % of steps the runs show saturated)."""

@@ -170,3 +170,44 @@ def test_a_node_of_a_formation_correction_fleet_knows_every_vehicles_path(tmp_pa
                                    rel=1e-12)
     own = coord.rotation_correction(*paths[2].evaluate(ctrl.gamma), math.radians(1.5))
     assert abs(sp.g_w - own) > 0.1
+
+
+def test_a_feasible_progress_node_holds_gamma_dot_to_what_its_vehicle_can_follow(tmp_path):
+    """rotation_correction = "feasible": the formation's g_w, then gamma_dot projected onto the rates
+    at which the virtual point moves through the water within the 1.7 m/s limit. Round a target
+    making 1.2 m/s and turning, some vehicles' formation rate is feasible (kept as it is) and some
+    not (held to the nearest end of the interval, the difference carried in g_w); either way the
+    feed-forward point then moves within the limit."""
+    import math
+
+    import numpy as np
+
+    from mpf_outer import coordination as coord
+    from mpf_outer.controller import TargetInput
+    from mpf_outer.fleetfile import node_for
+    from mpf_outer.geometry import rot2
+
+    f = tmp_path / "fleet.toml"
+    f.write_text('extends = "ring5-strong-current"\n[controller]\nrotation_correction = "feasible"\n')
+    fleet, sc = load_fleet_nodes(str(f)), load_scenario(str(f))
+    paths = [v.path for v in sc.vehicles]
+    w, v_t, yaw_t = math.radians(1.5), np.array([1.2, 0.0]), 0.3
+    held = kept = 0
+    for vid in range(1, 6):
+        ctrl = node_for(fleet, vid).controller
+        sp = ctrl.step(0.0, np.array([0.0, 70.0]), np.eye(2), TargetInput(np.zeros(2), yaw_t, v_t, w))
+        p, g = paths[vid - 1].evaluate(ctrl.gamma)
+        R_t = rot2(yaw_t)
+        a, b = v_t + R_t @ (w * np.array([-p[1], p[0]])), R_t @ g       # no current estimated yet
+        lo, hi = coord.feasible_rate_interval(a, b, 1.7)
+        g_wf = coord.formation_rotation_correction(paths, ctrl.gamma, w)
+        nominal = sp.gamma_dot - sp.g_w + g_wf
+        assert lo - 1e-9 <= sp.gamma_dot <= hi + 1e-9
+        assert np.linalg.norm(a + b * sp.gamma_dot) <= 1.7 + 1e-9
+        if lo <= nominal <= hi:
+            kept += 1
+            assert sp.g_w == pytest.approx(g_wf, abs=1e-12)
+        else:
+            held += 1
+            assert sp.gamma_dot == pytest.approx(lo if nominal < lo else hi, abs=1e-12)
+    assert held and kept

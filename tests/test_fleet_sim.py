@@ -192,6 +192,25 @@ def test_the_formation_rotation_correction_keeps_figure_eights_together_through_
     assert max(v["mpf_error_p95_m"] for v in out["formation"]["vehicles"].values()) < 0.5
 
 
+def test_the_feasible_progress_keeps_every_vehicle_on_its_path_where_one_formation_rate_cannot():
+    """ring5-strong-current's last turn (950-1020 s, the current then against the far lobes), fed the
+    true target. With the paper's (23) the law asks more than 1.7 m/s there, saturates and the worst
+    vehicle's error reaches 2.3 m; with rotation_correction = "feasible" each vehicle's gamma_dot is
+    held to what it can follow: the formation parts for the turn (no rate is feasible for all five)
+    and every vehicle stays within half a metre of its point; then the consensus brings them together."""
+    out = {}
+    for mode in ("vehicle", "feasible"):
+        sc = load_scenario("ring5-strong-current").with_overrides(
+            seed=1, duration_s=1100.0, patch={"transient_s": 900.0, "controller": {"rotation_correction": mode}})
+        res = simulate(sc, true_target=True)
+        t, spread = res.trace.t, gamma_spread(res.trace.gamma_m, res.scenario.vehicles[0].path.period)
+        out[mode] = (max(v["mpf_error_max_m"] for v in compute_metrics(res)["vehicles"].values()),
+                     spread[(t > 950.0) & (t < 1030.0)].max(), spread[t > 1060.0].max())
+    assert out["vehicle"][0] > 1.5
+    assert out["feasible"][0] < 0.5
+    assert out["feasible"][1] > 5.0 and out["feasible"][2] < 1.0
+
+
 def test_3d_scenario_runs_and_converges():
     d = {
         "name": "auv3d", "dim": 3, "duration_s": 300.0,
