@@ -68,4 +68,7 @@ def feasibility_lines(sc) -> list[str]:
                 "it falls behind there; [controller] adaptive_speed = true slows the formation for it")
         return [f"{r.describe()} (saturated at moments: {then})" for r in bad]
     worst = max(reports, key=lambda r: r.speed_needed_ms / r.speed_max_ms)
-    return [f"every vehicle within its limits (worst: {worst.describe()})"]
+    held = ("; its progress is held back there to keep it so (rotation_correction = feasible)"
+            if worst.speed_needed_ms >= worst.speed_max_ms * (1.0 - 1e-6)
+            and sc.vehicles[reports.index(worst)].controller.rotation_correction == "feasible" else "")
+    return [f"every vehicle within its limits (worst: {worst.describe()}{held})"]

@@ -187,3 +187,16 @@ def test_mpf_fleet_sim_says_before_it_runs_which_vehicle_the_mission_saturates(c
     assert main(["sim", "survey-zigzag", "--duration", "30", "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "feasibility: every vehicle within its limits (worst: vehicle 1" in out
+
+
+def test_mpf_fleet_sim_says_where_the_feasible_progress_holds_a_vehicle_at_its_limit(capsys, tmp_path):
+    """paper-dob3 with rotation_correction = "feasible": the 1.75 m/s it asked is held to 1.70 by
+    slowing the vehicle's progress there, and the line says so instead of warning."""
+    from fleet.cli import main
+
+    f = tmp_path / "fleet.toml"
+    f.write_text('extends = "paper-dob3"\n[controller]\nrotation_correction = "feasible"\n')
+    assert main(["sim", str(f), "--duration", "30", "--no-progress"]) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("feasibility: "))
+    assert line.startswith("feasibility: every vehicle within its limits")
+    assert "at most 1.70 of 1.70 m/s" in line and "progress is held back there" in line
