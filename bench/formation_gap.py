@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fleet.scenario import load_scenario  # noqa: E402
 from fleet.sim import simulate  # noqa: E402
-from mpf_outer.coordination import planar_feasible_rate_interval  # noqa: E402
+from mpf_outer.coordination import planar_feasible_rates  # noqa: E402
 
 
 def gaps(sc, trace) -> np.ndarray:
@@ -45,11 +45,7 @@ def gaps(sc, trace) -> np.ndarray:
         for i, path in enumerate(paths):
             px, py, gx, gy = path.evaluate_planar(float(trace.gamma_m[k, i]))
             c = sc.current.velocity_ned(float(t[k]), trace.pos_ned_m[k, i])
-            an = vt[k, 0] - w[k] * (st * px + ct * py) - c[0]
-            ae = vt[k, 1] + w[k] * (ct * px - st * py) - c[1]
-            bn, be = ct * gx - st * gy, st * gx + ct * gy
-            lo, hi = planar_feasible_rate_interval(an * bn + ae * be, bn * bn + be * be, an * an + ae * ae,
-                                                   limits[i])
+            lo, hi = planar_feasible_rates(vt[k, 0], vt[k, 1], w[k], ct, st, px, py, gx, gy, c[0], c[1], limits[i])
             lo_max, hi_min = max(lo_max, lo), min(hi_min, hi)
         out[k] = max(0.0, lo_max - hi_min)
     return out

@@ -328,13 +328,10 @@ class CmpfController:
                else coord.planar_formation_rotation_correction(self._formation_paths, self.gamma, w_t))
         v_r = coord.consensus(self.gamma, self.neighbours.gammas(t), k_c, self._period)
         gamma_dot = coord.path_variable_rate(self._v_ref(t, dt, g_e), v_r, g_e, g_w)
-        if self._feasible:                 # coord.feasible_rate_interval, on floats
+        if self._feasible:
             dvn, dve = obs.d_v if obs is not None else (0.0, 0.0)
-            an = v_tn - w_t * (st * ppx + ct * ppy) - dvn      # v_t + R_t S(w_t) p - d_v
-            ae = v_te + w_t * (ct * ppx - st * ppy) - dve
-            bn, be = ct * gx - st * gy, st * gx + ct * gy        # R_t grad p
-            lo, hi = coord.planar_feasible_rate_interval(an * bn + ae * be, bn * bn + be * be, an * an + ae * ae,
-                                                         self.config.limits.speed_max_ms)
+            lo, hi = coord.planar_feasible_rates(v_tn, v_te, w_t, ct, st, ppx, ppy, gx, gy, dvn, dve,
+                                                 self.config.limits.speed_max_ms)
             projected = min(max(gamma_dot, lo), hi)
             g_w, gamma_dot = g_w + projected - gamma_dot, projected
         # 4. the law (10) / (17): feed-forward, sliding term (11), disturbance estimate (18).

@@ -156,6 +156,18 @@ def feasible_rate_interval(a, b, speed_max_ms: float) -> tuple[float, float]:
     return planar_feasible_rate_interval(float(a @ b), float(b @ b), float(a @ a), speed_max_ms)
 
 
+def planar_feasible_rates(v_tn, v_te, w_t, c_t, s_t, px, py, gx, gy, d_n, d_e,
+                          speed_max_ms: float) -> tuple[float, float]:
+    """:func:`feasible_rate_interval` for n = 2, on floats: the target's velocity ``(v_tn, v_te)`` NED,
+    its yaw rate ``w_t`` and yaw as ``(c_t, s_t)``, the path point ``(px, py)`` and gradient ``(gx, gy)``
+    in the target's frame (the conventions of the planar forms in :mod:`.law`), the current ``(d_n,
+    d_e)``."""
+    an = v_tn - w_t * (s_t * px + c_t * py) - d_n          # a = v_t + R_t S(w_t) p - d_v
+    ae = v_te + w_t * (c_t * px - s_t * py) - d_e
+    bn, be = c_t * gx - s_t * gy, s_t * gx + c_t * gy      # b = R_t grad p
+    return planar_feasible_rate_interval(an * bn + ae * be, bn * bn + be * be, an * an + ae * ae, speed_max_ms)
+
+
 def planar_feasible_rate_interval(ab: float, bb: float, aa: float, speed_max_ms: float) -> tuple[float, float]:
     """:func:`feasible_rate_interval` from the products ``a . b``, ``|b|^2`` and ``|a|^2`` (on floats)."""
     s0 = -ab / bb

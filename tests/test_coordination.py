@@ -106,6 +106,14 @@ def test_the_feasible_rate_interval_bounds_the_speed_and_shrinks_continuously_to
                 assert np.linalg.norm(a + b * s) > u
         else:
             assert lo == hi == pytest.approx(-(a @ b) / (b @ b))
+    # the planar form from the target's motion and the path: the n-D one with a and b built from them
+    for _ in range(50):
+        v_t, w_t, yaw, d = rng.normal(0.0, 1.0, 2), rng.normal(0.0, 0.05), rng.uniform(-3.0, 3.0), rng.normal(0.0, 0.3, 2)
+        p, g = rng.normal(0.0, 30.0, 2), rng.normal(0.0, 1.0, 2)
+        R_t = rot2(yaw)
+        want = coord.feasible_rate_interval(v_t + R_t @ (w_t * np.array([-p[1], p[0]])) - d, R_t @ g, 1.7)
+        got = coord.planar_feasible_rates(*v_t, w_t, math.cos(yaw), math.sin(yaw), *p, *g, *d, 1.7)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
     # as the limit comes down to the least speed (here 1.0, at s0 = 0) the interval closes onto s0
     widths = [hi - lo for lo, hi in (coord.feasible_rate_interval([0.0, 1.0], [1.0, 0.0], u)
                                      for u in (1.1, 1.01, 1.0001))]
